@@ -7,6 +7,7 @@ kept separately), so percentiles of an arbitrarily long run cost nothing per cyc
 from __future__ import annotations
 
 import math
+from array import array
 
 import numpy as np
 
@@ -19,7 +20,9 @@ class Histogram:
     def __init__(self, max_ns: int = 20_000_000, bin_ns: int = 1000):
         self.bin_ns = int(bin_ns)
         self.nbins = int(max_ns // bin_ns) + 1
-        self.counts = [0] * (self.nbins + 1)   # last = overflow
+        # last = overflow; an int64 array, not a list: the cyclic garbage collector does not traverse it
+        # (a list of 20,001 ints is visited element by element by every collection that sees it)
+        self.counts = array("q", bytes(8 * (self.nbins + 1)))
         self.n = 0
         self.total = 0
         self.max = 0
@@ -49,8 +52,7 @@ class Histogram:
             return
         idx = np.minimum(v // self.bin_ns, self.nbins)
         counts = np.bincount(idx, minlength=self.nbins + 1)
-        for i in np.nonzero(counts)[0]:
-            self.counts[int(i)] += int(counts[i])
+        np.frombuffer(self.counts, dtype=np.int64)[:] += counts
         self.n += int(v.size)
         self.total += int(v.sum())
         self.overflow += int(counts[self.nbins])
@@ -60,9 +62,7 @@ class Histogram:
 
     def merge(self, other: Histogram) -> None:
         assert other.bin_ns == self.bin_ns and other.nbins == self.nbins
-        for i, c in enumerate(other.counts):
-            if c:
-                self.counts[i] += c
+        np.frombuffer(self.counts, dtype=np.int64)[:] += np.frombuffer(other.counts, dtype=np.int64)
         self.n += other.n
         self.total += other.total
         self.overflow += other.overflow
@@ -75,16 +75,14 @@ class Histogram:
         if self.n == 0:
             return math.nan
         rank = max(1, math.ceil(q / 100.0 * self.n))
-        acc = 0
-        for i, c in enumerate(self.counts):
-            acc += c
-            if acc >= rank:
-                if i >= self.nbins:
-                    return float(self.max)
-                # values in bin i are in [i*bin, (i+1)*bin); a 0-lateness bin reports 0
-                edge = i * self.bin_ns
-                return float(min(edge, self.max))
-        return float(self.max)
+        # only the bins up to the maximum's (the overflow bin included if the maximum is in it) can count
+        hi = min(self.nbins, self.max // self.bin_ns) + 1
+        cum = np.cumsum(np.frombuffer(self.counts, dtype=np.int64)[:hi])
+        i = int(np.searchsorted(cum, rank))          # the first bin whose cumulative count reaches rank
+        if i >= self.nbins:
+            return float(self.max)
+        # values in bin i are in [i*bin, (i+1)*bin); a 0-lateness bin reports 0
+        return float(min(i * self.bin_ns, self.max))
 
     def summary_us(self, qs=(50, 99, 99.9)) -> dict:
         out: dict[str, float | None] = {"n": self.n}

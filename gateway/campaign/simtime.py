@@ -121,6 +121,9 @@ class SimBench:
     def close(self) -> None:
         for b in (self.gw_bus, self.emu_bus):
             b.shutdown()
+        # the per-step lists (a case's steps each): freed now, not left for the cyclic collector to
+        # traverse element by element with the rest of the bench
+        self._idx, self._chg = [], []
 
     def summary(self) -> dict:
         s = self.gw.summary()
