@@ -46,10 +46,18 @@ from powertrain.signals import OUT
 
 _TIEUP = (1, 1, 0, 0, 0, 1)     # both directional clutches + 1st: a tie-up
 
+#: the ECM's reports in its frames, by the name a fill entry gives them: a getter of the ShiftLogic
+_REPORTS: dict[str, Callable[[Any], float]] = {
+    "selected_gear": lambda lg: lg.selected_gear,
+    "current_gear": lambda lg: lg.current_gear,
+    "shift_in_process": lambda lg: 1 if lg.shift_in_process else 0,
+    "ratio": lambda lg: RATIOS.get(lg.current_gear, 0.0),
+}
+
 
 class _EcmMsg:
     __slots__ = ("mc", "spec", "period_ns", "next_due", "counter", "frame_no", "values", "fill",
-                 "name", "sent", "seal", "corrupt", "reserved")
+                 "fill_lists", "fill_reports", "name", "sent", "seal", "corrupt", "reserved")
 
     def __init__(self, spec: RxSpec, input_names: dict[int, str]):
         self.spec = spec
@@ -73,14 +81,16 @@ class _EcmMsg:
         if spec.checksum_idx >= 0:
             start = spec.mc.signals[spec.checksum_idx].start
             self.corrupt = (start // 8, 0x5 << (start % 8))
-        # (value_index, what, solenoid_index, scale, offset)
+        # what fills each driven signal, bound here once (the send path does not look at names):
+        # (value_index, source, index, scale, offset); source is a ShiftLogic list attribute
+        # ("solenoids", "currents": element ``index``) or a getter of the logic (``index`` unused)
         fill = []
         for vi, mi, scale, offset in spec.slots:
             name = input_names.get(mi, "")
             if name.startswith("solenoid_current_"):
-                fill.append((vi, "current", int(name.split("_")[2]) - 1, scale, offset))
+                fill.append((vi, "currents", int(name.split("_")[2]) - 1, scale, offset))
             elif name.startswith("solenoid_"):
-                fill.append((vi, "solenoid", int(name.split("_")[1]) - 1, scale, offset))
+                fill.append((vi, "solenoids", int(name.split("_")[1]) - 1, scale, offset))
         for key, vi in spec.reports.items():
             fill.append((vi, key, 0, 1.0, 0.0))
         names = spec.mc.signal_names
@@ -89,6 +99,12 @@ class _EcmMsg:
         if "TransActualGearRatio" in names:
             fill.append((names.index("TransActualGearRatio"), "ratio", 0, 1.0, 0.0))
         self.fill = tuple(fill)
+        #: the same, bound: (value_index, element of the logic's solenoid list, scale, offset) per solenoid
+        #: and current signal, and (value_index, getter(logic)) per report; values sent as the DBC value
+        #: (the gateway computes model = dbc * scale + offset)
+        self.fill_lists = tuple((vi, src, i, scale, offset) for vi, src, i, scale, offset in fill
+                                if src in ("solenoids", "currents"))
+        self.fill_reports = tuple((vi, _REPORTS[src]) for vi, src, _i, _s, _o in fill if src in _REPORTS)
         #: the bits no signal covers, as 1s (J1939: reserved bits are sent as 1; dbc/README.md)
         self.reserved = reserved_bits(spec.mc)
 
@@ -124,7 +140,8 @@ class EcmEmulator:
                 key = want.get(_name_of(OUT, oi))
                 if key:
                     # dbc = model * scale + offset  ->  model = (dbc - offset) / scale
-                    self._reads.setdefault(t.mc.frame_id, []).append((t.mc, vi, key, scale, offset, hi))
+                    self._reads.setdefault(t.mc.frame_id, []).append(
+                        (t.mc, vi, key, key[:-4], scale, offset, hi))
         #: when each speed was last received (ns) and whether it said "not available"
         self._seen: dict[str, int] = {}
         self._na: dict[str, bool] = {"engine": False, "output": False, "input": False}
@@ -172,6 +189,7 @@ class EcmEmulator:
     def _drain(self, now_ns: int) -> None:
         inp = self.inputs
         seen = self._seen
+        na = self._na
         for msg in pending(self.bus, self.recv_limit):
             if msg.is_error_frame:
                 continue
@@ -183,11 +201,11 @@ class EcmEmulator:
                     self.rx_bad += 1
                     continue
                 values = mc.decode_values(msg.data)
-                for _mc, vi, key, scale, offset, hi in reads:
+                for _mc, vi, key, short, scale, offset, hi in reads:
                     v = values[vi]
                     if key in seen:
                         seen[key] = now_ns
-                        self._na[key[:-4]] = v > hi       # J1939 "not available" / error: above the range
+                        na[short] = v > hi                # J1939 "not available" / error: above the range
                         if v > hi:
                             continue                        # keep the last good value
                     inp[key] = (v - offset) / scale
@@ -238,12 +256,13 @@ class EcmEmulator:
                 self._tc1_last_ns = None
             seen = self._seen
             logic.limp = self.monitor.update(
-                t_s, ages={k[:-4]: (now_ns - v) / 1e9 if v >= 0 else 0.0 for k, v in seen.items()},
+                t_s, ages={"engine": _age_s(now_ns, seen["engine_rpm"]), "output": _age_s(now_ns, seen["output_rpm"]),
+                           "input": _age_s(now_ns, seen["input_rpm"])},
                 na=self._na, engine_rpm=inp["engine_rpm"], output_rpm=inp["output_rpm"],
                 input_rpm=inp["input_rpm"], ratio=RATIOS.get(logic.current_gear, 0.0),
                 engaged=logic.current_gear != 0 and logic.selected_gear == logic.current_gear,
                 shifting=logic.shift_in_process)
-            logic.force(self._tieup_pattern() if self.faults.active("tieup", t_s) else None)
+            logic.force(self._tieup_pattern() if self.faults.faults and self.faults.active("tieup", t_s) else None)
             logic.tick(t_s, direction=inp["direction"], upshift=inp["upshift"],
                        downshift=inp["downshift"], auto_mode=inp["auto_mode"],
                        neutralizer=inp["neutralizer"], left_brake_pct=inp["left_brake_pct"],
@@ -277,62 +296,51 @@ class EcmEmulator:
         return tuple(p)
 
     def _send(self, m: _EcmMsg, t_s: float, now_ns: int) -> None:
-        f = self.faults
+        plan = self.faults
+        f = plan if plan.faults else None         # None: no fault planned, nothing to ask per frame
         fno = m.frame_no
         m.frame_no += 1
-        if f and (f.hit("silent", t_s, fno, m.name)
-                  or (m.name == "TRANS_SOLENOID_STATE" and f.hit("stop_solenoids", t_s, fno, m.name))):
+        if f is not None and (f.hit("silent", t_s, fno, m.name) or (
+                m.name == "TRANS_SOLENOID_STATE" and f.hit("stop_solenoids", t_s, fno, m.name))):
             return
         logic = self.logic
         vals = m.values
-        v: float
-        for vi, what, i, scale, offset in m.fill:
-            if what == "solenoid":
-                v = logic.solenoids[i]
-            elif what == "current":
-                v = logic.currents[i]
-            elif what == "selected_gear":
-                v = logic.selected_gear
-            elif what == "current_gear":
-                v = logic.current_gear
-            elif what == "shift_in_process":
-                v = 1 if logic.shift_in_process else 0
-            elif what == "ratio":
-                v = RATIOS.get(logic.current_gear, 0.0)
-            else:
-                continue
-            # the gateway computes model = dbc * scale + offset
+        for vi, src, i, scale, offset in m.fill_lists:
+            v = getattr(logic, src)[i]
             vals[vi] = (v - offset) / scale if scale != 1.0 or offset else v
+        for vi, get in m.fill_reports:
+            vals[vi] = get(logic)
         spec = m.spec
-        oor = f and f.hit("out_of_range", t_s, fno, m.name)
-        if oor and m.fill:
+        oor = f is not None and f.hit("out_of_range", t_s, fno, m.name) and bool(m.fill)
+        if oor:
             vi0 = m.fill[0][0]
             saved = vals[vi0]
             # all ones in the field = outside the DBC range of every ECM signal in this DBC
             sig = m.mc.signals[vi0]
             vals[vi0] = ((1 << sig.length) - 1) * sig.conversion.scale + sig.conversion.offset
         counter = m.counter
-        if f and f.hit("repeat_counter", t_s, fno, m.name):
-            counter = (m.counter - 1) & 0x0F if m.sent else m.counter
-        elif f and f.hit("skip_counter", t_s, fno, m.name):
-            counter = (m.counter + 1) & 0x0F
+        if f is not None:
+            if f.hit("repeat_counter", t_s, fno, m.name):
+                counter = (m.counter - 1) & 0x0F if m.sent else m.counter
+            elif f.hit("skip_counter", t_s, fno, m.name):
+                counter = (m.counter + 1) & 0x0F
         if spec.counter_idx >= 0:
             vals[spec.counter_idx] = counter
         data = m.mc.encode_values(vals)
         if m.reserved:
             n = len(data)
             data = (int.from_bytes(data, "little") | m.reserved).to_bytes(n, "little")
-        if oor and m.fill:
+        if oor:
             vals[m.fill[0][0]] = saved
         seal = m.seal
         if seal is not None:
             data = seal(m.mc.frame_id, data, counter)
-            if f and f.hit("bad_checksum", t_s, fno, m.name):
+            if f is not None and f.hit("bad_checksum", t_s, fno, m.name):
                 b = bytearray(data)
                 byte, bits = m.corrupt
                 b[byte] ^= bits
                 data = bytes(b)
-        if f and f.hit("wrong_dlc", t_s, fno, m.name):
+        if f is not None and f.hit("wrong_dlc", t_s, fno, m.name):
             data = data[:7]
         msg = can.Message(timestamp=(now_ns + self._wall_offset_ns) / 1e9, arbitration_id=m.mc.frame_id,
                           is_extended_id=m.mc.is_extended, data=data, check=False)
@@ -369,6 +377,11 @@ class EcmEmulator:
                 "selected_gears": [[t, gear_name(g)] for t, g in lg.history[-200:]],
                 "faults_applied": dict(self.faults.applied),
                 **({"j1939": self.j1939.summary()} if self.j1939 is not None else {})}
+
+
+def _age_s(now_ns: int, seen_ns: int) -> float:
+    """Seconds since a speed was last received (0 before its first frame: not yet judged)."""
+    return (now_ns - seen_ns) / 1e9 if seen_ns >= 0 else 0.0
 
 
 def reserved_bits(mc: Any) -> int:
