@@ -123,7 +123,8 @@ class SimBench:
             b.shutdown()
         # the per-step lists (a case's steps each): freed now, not left for the cyclic collector to
         # traverse element by element with the rest of the bench
-        self._idx, self._chg = [], []
+        self._idx: list[int] = []
+        self._chg: list[bool] = []
 
     def summary(self) -> dict:
         s = self.gw.summary()
