@@ -6,10 +6,13 @@ the KPI accumulator, the real task of ``loaderhil sweep``.
 
 * ``local_1_points_per_s`` / ``local_2_points_per_s``: ``--points`` points each, fresh result files, the two
   interleaved ``--repeats`` times (best of each; the machine is shared); ``speedup_2_vs_1`` their ratio, goal
-  >= 1.8;
-* ``ray_2_points_per_s``: the same on a local Ray cluster of 2 CPUs (``--no-ray`` skips it), after one warm-up
-  point (the workers' imports); ``ray_speedup_vs_local_1`` goal >= 1.6; Ray's overhead: ``ray_start_s`` (the
-  cluster) and ``ray_overhead_per_point_ms`` (its time per point beyond the local 2-worker engine's);
+  >= 1.8 (``speedup_2_vs_1_paired``: each repeat's pair).  No Ray cluster is up while they run (its idle daemons take a
+  few percent of a core, which two busy workers pay and one does not);
+* ``ray_2_points_per_s``: the same on a local Ray cluster of 2 CPUs (``--no-ray`` skips it), started after the
+  local measurements, after one warm-up point (the workers' imports), interleaved with 1 local worker again
+  (``local_1_with_ray_up_all``); ``ray_speedup_vs_local_1`` (against those) goal >= 1.6; Ray's overhead:
+  ``ray_start_s`` (the cluster) and ``ray_overhead_per_point_ms`` (its time per point beyond the local
+  2-worker engine's);
 * ``parallelism_1/2``: worker CPU seconds per wall second of each run (the cores the points got: 2 workers on
   an idle 2-core machine get close to 2); ``worker_cpu_per_point_ms`` / ``parent_cpu_per_point_ms``: the CPU
   a point costs in its worker and in this process (dispatch, result, writing); ``speedup_ceiling_idle`` =
@@ -37,7 +40,9 @@ GOAL_RAY = 1.6
 
 def add_arguments(parser) -> None:
     parser.add_argument("--scenario", default="reversal_run1", help="the case of every point (default reversal_run1)")
-    parser.add_argument("--points", type=int, default=24, help="points per throughput measurement (default 24)")
+    parser.add_argument("--points", type=int, default=64,
+                        help="points per throughput measurement (default 64: about 3 s for one worker, so that the "
+                             "last point's tail and a passing burst of other load are a few percent of a run)")
     parser.add_argument("--repeats", type=int, default=2, help="interleaved repeats of 1 and 2 workers (default 2)")
     parser.add_argument("--no-ray", action="store_true", help="skip the Ray measurement")
     parser.add_argument("--big", type=int, default=0, metavar="N", help="also run an N-point sweep for memory")
@@ -127,7 +132,17 @@ def run(args) -> dict:
     tmp = Path(tempfile.mkdtemp(prefix="loaderhil-bench-sweep-"))
     out: dict = {"scenario": args.scenario, "points": args.points, "cpus": os.cpu_count()}
     load0 = os.getloadavg()[0]
-    ray_eng = None
+    runs1, runs2, runs_ray, runs1_ray = [], [], [], []
+    controls = []
+    # 1. the local engine, 1 and 2 workers interleaved (the load changes under us), with no Ray cluster up: an
+    # idle Ray cluster's daemons (raylet, GCS, dashboard agent) take a few percent of a core, which two busy
+    # workers pay and one does not (measured: best-of-3 1.76x with the cluster up, 1.93x without, same minutes)
+    for rep in range(int(args.repeats)):
+        spec = _spec(args.scenario, args.points, rep)
+        controls.append(_control())
+        runs1.append(_run(spec, tmp / f"l1_{rep}.csv", "local", 1))
+        runs2.append(_run(spec, tmp / f"l2_{rep}.csv", "local", 2))
+    # 2. Ray on a local 2-CPU cluster, interleaved with 1 local worker again (the same conditions: the cluster up)
     if not args.no_ray:
         from gateway.sweep.engines import RayEngine  # noqa: PLC0415 - optional dependency
 
@@ -135,19 +150,13 @@ def run(args) -> dict:
         t0 = time.perf_counter()
         ray_eng.start()
         out["ray_start_s"] = round(time.perf_counter() - t0, 2)
-        _run(_spec(args.scenario, 2, 99), tmp / "warm.csv", "ray", 2)          # the Ray workers' imports
-    runs1, runs2, runs_ray = [], [], []
-    controls = []
-    try:
-        for rep in range(int(args.repeats)):                # interleaved: the load changes under us
-            spec = _spec(args.scenario, args.points, rep)
-            controls.append(_control())
-            runs1.append(_run(spec, tmp / f"l1_{rep}.csv", "local", 1))
-            runs2.append(_run(spec, tmp / f"l2_{rep}.csv", "local", 2))
-            if ray_eng is not None:
+        try:
+            _run(_spec(args.scenario, 2, 99), tmp / "warm.csv", "ray", 2)          # the Ray workers' imports
+            for rep in range(int(args.repeats)):
+                spec = _spec(args.scenario, args.points, rep)
+                runs1_ray.append(_run(spec, tmp / f"rl1_{rep}.csv", "local", 1))
                 runs_ray.append(_run(spec, tmp / f"r_{rep}.csv", "ray", 2))
-    finally:
-        if ray_eng is not None:
+        finally:
             ray_eng.close()
     r1 = [r.points_per_s for r in runs1]
     r2 = [r.points_per_s for r in runs2]
@@ -161,6 +170,8 @@ def run(args) -> dict:
                # on an idle 2-core machine the parent's share of a core is all the 2 workers lose
                speedup_ceiling_idle=round(2 * w_cpu / (w_cpu + p_cpu), 3),
                speedup_2_vs_1=round(max(r2) / max(r1), 3), goal_local=GOAL_LOCAL,
+               # each repeat's 2-worker rate over the 1-worker rate measured right before it
+               speedup_2_vs_1_paired=[round(b / a, 3) for a, b in zip(r1, r2)],
                control_cores_1_2=[[round(a, 3), round(b, 3)] for a, b in controls])
     # what 2 busy loops got over what 1 got, in the same minutes: the speedup the machine allowed
     allowed = max(b for _a, b in controls) / max(a for a, _b in controls)
@@ -169,11 +180,13 @@ def run(args) -> dict:
     ok = out["speedup_2_vs_1"] >= GOAL_LOCAL
     if runs_ray:
         rr = [r.points_per_s for r in runs_ray]
+        rl = [r.points_per_s for r in runs1_ray]
         pr_cpu = min(r.parent_cpu_s / r.ran for r in runs_ray)
         out.update(ray_2_points_per_s=round(max(rr), 3), ray_all=[round(x, 3) for x in rr],
+                   local_1_with_ray_up_all=[round(x, 3) for x in rl],
                    parallelism_ray=[round(r.parallelism, 3) for r in runs_ray],
                    ray_parent_cpu_per_point_ms=round(1e3 * pr_cpu, 2),
-                   ray_speedup_vs_local_1=round(max(rr) / max(r1), 3), goal_ray=GOAL_RAY,
+                   ray_speedup_vs_local_1=round(max(rr) / max(rl), 3), goal_ray=GOAL_RAY,
                    ray_overhead_per_point_ms=round(1e3 * (2 / max(rr) - 2 / max(r2)), 2))
         ok = ok and out["ray_speedup_vs_local_1"] >= GOAL_RAY
     if args.big:
