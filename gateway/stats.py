@@ -22,7 +22,7 @@ class Histogram:
         self.nbins = int(max_ns // bin_ns) + 1
         # last = overflow; an int64 array, not a list: the cyclic garbage collector does not traverse it
         # (a list of 20,001 ints is visited element by element by every collection that sees it)
-        self.counts = array("q", bytes(8 * (self.nbins + 1)))
+        self.counts = array("q", (0,)) * (self.nbins + 1)
         self.n = 0
         self.total = 0
         self.max = 0

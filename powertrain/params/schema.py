@@ -265,10 +265,15 @@ class Params:
         return {f.name: to_plain(getattr(self, f.name)) for f in schema_fields(Params)}
 
     def digest(self) -> str:
-        """sha256 (hex) of the canonical JSON of :meth:`to_dict`."""
-        blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"), ensure_ascii=True,
-                          allow_nan=False)
-        return hashlib.sha256(blob.encode()).hexdigest()
+        """sha256 (hex) of the canonical JSON of :meth:`to_dict` (computed once: the set is frozen; a
+        campaign asks it for every case, 1.5 ms each)."""
+        d = self.__dict__.get("_digest")
+        if d is None:
+            blob = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"), ensure_ascii=True,
+                              allow_nan=False)
+            d = hashlib.sha256(blob.encode()).hexdigest()
+            object.__setattr__(self, "_digest", d)
+        return d
 
     def metadata(self) -> dict[str, str]:
         """Strings for a recording's metadata record."""
