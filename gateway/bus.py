@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import difflib
 import errno as _errno
+import socket as _socket
+import struct
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -106,6 +108,30 @@ def pending(bus: can.BusABC, limit: int,
             return
         n += 1
         yield msg
+
+
+#: getsockopt(SOL_SOCKET, SO_MEMINFO): the socket's memory counters (u32 each, linux/sock_diag.h);
+#: index SK_MEMINFO_DROPS is the count of frames the kernel dropped because the receive queue was full
+SO_MEMINFO = 55
+SK_MEMINFO_VARS = 9
+SK_MEMINFO_RCVBUF = 1
+SK_MEMINFO_DROPS = 8
+
+
+def socket_meminfo(bus: can.BusABC) -> tuple[int, int] | None:
+    """``(rcvbuf_bytes, drops)`` of the bus's kernel socket (SocketCAN: the frames the kernel dropped
+    since the socket was opened because its receive queue was full), None where the bus has no such
+    socket (virtual, a test double) or the kernel does not say.  Never raises."""
+    sock = getattr(bus, "socket", None)
+    getsockopt = getattr(sock, "getsockopt", None)
+    if getsockopt is None:
+        return None
+    try:
+        raw = getsockopt(_socket.SOL_SOCKET, SO_MEMINFO, 4 * SK_MEMINFO_VARS)
+        vals = struct.unpack(f"{len(raw) // 4}I", raw[: len(raw) // 4 * 4])
+        return int(vals[SK_MEMINFO_RCVBUF]), int(vals[SK_MEMINFO_DROPS])
+    except (OSError, TypeError, ValueError, IndexError, struct.error):
+        return None
 
 
 def describe(bus: can.BusABC) -> dict:

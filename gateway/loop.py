@@ -27,6 +27,10 @@ One cycle (:meth:`Gateway.cycle`), every ``1/rate_hz`` on ``t0 + k*period`` (CLO
 A cycle is *missed* when its work ends after the next cycle's deadline; the loop then skips ahead to
 the next future deadline (``skipped_deadlines``) instead of running a burst of late cycles.
 
+When the loop ends, the frames still queued that arrived before its end (the last drain ended at its
+budget, or a backlog) are received after it, counted and recorded (``rx.drained_at_stop``), and the
+kernel's count of frames dropped at the socket during the run is read (``rx.socket_drops``).
+
 Everything the cycle calls is bound when the loop starts (:meth:`Gateway.start`); the cycle itself
 only reads attributes and locals.
 """
@@ -43,7 +47,7 @@ from typing import Any
 import can
 
 from gateway import rt
-from gateway.bus import SafeSender, pending
+from gateway.bus import SafeSender, pending, socket_meminfo
 from gateway.interfaces import ModelLike, NullRecorder, OperatorSource, OperatorState, Peer, RecordSink, Waiter
 from gateway.j1939.hook import GatewayJ1939
 from gateway.mapping import SignalMapping, TxSpec
@@ -143,6 +147,7 @@ class Gateway:
         self.rt_report: dict = {}
         self.waiter: Waiter | None = None
         self._j1939_poll: Callable[[int], object] | None = None
+        self._drops0: int | None = None
 
     def _fill_factories(self) -> dict[str, Callable[[TxSpec], Fill]]:
         """Message kind -> the factory binding its fill function (used once, at start)."""
@@ -220,6 +225,9 @@ class Gateway:
                 on_frame(msg, now, -1)
             else:
                 tel.stale_discarded += 1
+        mi = socket_meminfo(self.bus)
+        self._drops0 = mi[1] if mi is not None else None
+        tel.socket_rcvbuf = mi[0] if mi is not None else None
         j = self.j1939
         self._j1939_poll = j.poll if j is not None else None
         if j is not None:         # after the discard: the replies to our claims are news
@@ -426,6 +434,27 @@ class Gateway:
             else:
                 k += 1
         self._k = k
+        self._after_loop(clock(), k)
+
+    def _after_loop(self, end: int, k: int) -> None:
+        """The frames the loop left in its socket: the last cycle's drain may end at its time budget (or
+        ``max_rx_per_cycle``) with frames still queued, a backlog a slow or stalled loop built up, and
+        nothing would read them.  Those that arrived before the loop ended (``end``, by the frame's bus
+        timestamp) go through the receive path now: validated, counted, recorded, in no model step
+        (``rx.drained_at_stop``); the first later one ends the drain.  Then the kernel's count of
+        frames dropped at the socket during the run (``rx.socket_drops``)."""
+        tel = self.telemetry
+        on_frame = self.rx.on_frame
+        last = end + self._wall_offset_ns
+        for msg in pending(self.bus, 100_000, self._recv_error):
+            ts = msg.timestamp
+            if ts and int(ts * 1e9) > last:
+                break
+            tel.drained_at_stop += 1
+            on_frame(msg, end, k)
+        mi = socket_meminfo(self.bus)
+        if mi is not None and self._drops0 is not None:
+            tel.socket_drops = mi[1] - self._drops0
 
     # ---------------------------------------------------------------------------------------------
     def live_stats(self) -> dict:

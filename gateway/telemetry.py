@@ -64,6 +64,13 @@ class Telemetry:
         self.unknown_ids = Counters()
         self.unknown_total = 0
         self.stale_discarded = 0           # data frames queued before start() (discarded, counted)
+        #: frames the kernel dropped at the gateway's socket (receive queue full) during the run; None
+        #: where the bus cannot say (not SocketCAN); and the socket's receive buffer (bytes)
+        self.socket_drops: int | None = None
+        self.socket_rcvbuf: int | None = None
+        #: frames still queued when the loop ended that had arrived before its end: received after it
+        #: (Gateway._after_loop), counted in every other count too
+        self.drained_at_stop = 0
         self.error_frames = 0
         self.bus_off_frames = 0
         self.bus_off = False               # set by a bus-off error frame, cleared by CAN_ERR_RESTARTED
@@ -172,6 +179,9 @@ class Telemetry:
                    "bus_restarts": self.bus_restarts,
                    "recv_errors": dict(self.rx_errors),
                    "drain_budget_ended": self.rx_budget_ended,
+                   "socket_drops": self.socket_drops,
+                   "socket_rcvbuf": self.socket_rcvbuf,
+                   "drained_at_stop": self.drained_at_stop,
                    "own_frames_seen": self.own_echo,
                    "cab_frames": self.cab_frames, "cab_rejected": dict(self.cab_rejected),
                    "cab_timeouts": self.cab_timeouts},
