@@ -28,7 +28,9 @@ gives it, and how it scales (docs/vcan-vm.md, "Pace"):
   ``--rate-hz 100 --strategy sleep`` (``GUEST_EMULATOR_ARGS``);
 * ``pace`` (module fixture) runs a calibrated pure-Python loop and compares it with the quiet guest
   (``REF_CALIBRATION_S``): ``pace.slowness`` (>= 1) scales every wait timeout and liveness bound, and
-  above ``SLOW_GUEST`` the gateway runs at 50 Hz (``pace.gateway_rate_hz``);
+  above ``SLOW_GUEST`` the gateway runs at 50 Hz, above ``VERY_SLOW_GUEST`` at 25 Hz
+  (``pace.gateway_rate_hz``); ``Pace.measure(loaded=True)`` measures with the other vCPU busy, as in
+  a session (the processes session takes it again just before its gateway starts);
 * candump may lag seconds behind the bus and SIGINT ends it without reading what is still queued on
   its socket, so a session ends with an end-marker frame (``Procs.stop_candump``);
 * the tests assert behaviour (what was sent, received, decoded, rejected, which gears), relative to
@@ -145,8 +147,18 @@ def _vcan_gate(vcan_channel):
 REF_CALIBRATION_S = 0.20
 CALIBRATION_N = 200_000
 CALIBRATION_RUNS = 7
-#: slower than this (the guest gets half its quiet speed): the gateway runs at 50 Hz
+#: the gateway's rate by the guest's slowness: 100 Hz below ``SLOW_GUEST`` (the guest gets more than
+#: half its quiet speed), 50 Hz below ``VERY_SLOW_GUEST``, else 25 Hz.  A gateway cycle costs 1.6-3 ms
+#: of the quiet guest's CPU, so about ``3 * slowness`` ms: at each step it fits in well under a period
 SLOW_GUEST = 2.0
+VERY_SLOW_GUEST = 4.0
+#: the same steps for a pace measured with both vCPUs busy (``Pace.measure(loaded=True)``): lower,
+#: because the pure-Python loop understates what contention costs the gateway (its cycle is mostly
+#: syscalls and vcan deliveries).  Measured on a host busy with two CPU-bound loops: at a loaded pace of
+#: 2.39 and 2.42 the gateway's cycles took 18 and 34 ms of guest CPU (1.6-3 ms quiet), and at 50 Hz it
+#: ran 287 and 186 of its 400 deadlines
+LOADED_SLOW_GUEST = 1.5
+LOADED_VERY_SLOW_GUEST = 2.0
 GUEST_GATEWAY_ARGS = ("--strategy", "sleep")
 #: ``--sensor-lost-ms 2000``: the guest stalls for up to 1.2 s under host load (EEC1 gaps measured), and
 #: the ECM's reaction to a lost engine speed (neutral until the lever goes through N) then left the cab
@@ -170,20 +182,48 @@ class Pace:
 
     calibration_s: float
     slowness: float                 # >= 1: how many times slower than the quiet guest
+    loaded: bool = False            # measured with the guest's other CPUs kept busy
 
     @classmethod
-    def measure(cls) -> Pace:
-        runs = []
-        for _ in range(CALIBRATION_RUNS):
-            t = time.perf_counter()
-            calibration_loop(CALIBRATION_N)
-            runs.append(time.perf_counter() - t)
+    def measure(cls, loaded: bool = False) -> Pace:
+        """``loaded``: with a busy loop on each of the guest's other CPUs while this process measures on
+        the first, as in a session (the gateway on the last CPU, the emulator, candump and pytest on
+        CPU 0).  Under host load a guest with one busy vCPU runs faster than one with two: QEMU's vCPU
+        threads compete with each other and the host's load for the host's cores."""
+        loads: list[subprocess.Popen] = []
+        restore = None
+        try:
+            if loaded:
+                cpus = sorted(os.sched_getaffinity(0))
+                if len(cpus) >= 2:
+                    restore = set(cpus)
+                    for cpu in cpus[1:]:
+                        loads.append(_busy_loop_on(cpu))
+                    os.sched_setaffinity(0, {cpus[0]})
+                    for p in loads:              # each has started spinning (it says so first)
+                        if p.stdout is not None:
+                            p.stdout.read(1)
+            runs = []
+            for _ in range(CALIBRATION_RUNS):
+                t = time.perf_counter()
+                calibration_loop(CALIBRATION_N)
+                runs.append(time.perf_counter() - t)
+        finally:
+            for p in loads:
+                p.kill()
+                p.wait(timeout=30)
+            if restore is not None:
+                os.sched_setaffinity(0, restore)
         med = statistics.median(runs)
-        return cls(med, max(1.0, med / REF_CALIBRATION_S))
+        return cls(med, max(1.0, med / REF_CALIBRATION_S), loaded=bool(loads))
 
     @property
     def gateway_rate_hz(self) -> int:
-        return 100 if self.slowness < SLOW_GUEST else 50
+        slow, very_slow = ((LOADED_SLOW_GUEST, LOADED_VERY_SLOW_GUEST) if self.loaded
+                           else (SLOW_GUEST, VERY_SLOW_GUEST))
+        if self.slowness < slow:
+            return 100
+        return 50 if self.slowness < very_slow else 25
 
     def timeout(self, seconds: float) -> float:
         """A wait timeout (never an assertion on a duration), stretched with the guest's slowness."""
@@ -191,7 +231,17 @@ class Pace:
 
     def describe(self) -> dict:
         return {"calibration_s": round(self.calibration_s, 3), "slowness": round(self.slowness, 2),
-                "gateway_rate_hz": self.gateway_rate_hz, "cpus": len(os.sched_getaffinity(0))}
+                "gateway_rate_hz": self.gateway_rate_hz, "cpus": len(os.sched_getaffinity(0)),
+                "loaded": self.loaded}
+
+
+def _busy_loop_on(cpu: int) -> subprocess.Popen:
+    """A CPU-bound child pinned to ``cpu`` (``Pace.measure(loaded=True)``); it writes one byte once it
+    spins.  The caller kills it."""
+    return subprocess.Popen([sys.executable, "-S", "-c",
+                             f"import os, sys; os.sched_setaffinity(0, {{{cpu}}}); sys.stdout.write('r'); "
+                             "sys.stdout.flush()\nwhile True: pass"],
+                            stdout=subprocess.PIPE, stdin=subprocess.DEVNULL, start_new_session=True)
 
 
 @pytest.fixture(scope="module")
@@ -387,6 +437,27 @@ class Procs:
     def close(self) -> None:
         for p in reversed(self.procs):
             p.kill()
+        keep_artifacts(self.workdir)
+
+
+#: a host-visible directory (the guest shares the host's root file system): every session's work
+#: directory (candump log, the processes' stdout/stderr and JSON, MCAP) is copied there when it ends
+KEEP_ENV = "LOADERHIL_VCAN_KEEP"
+
+
+def keep_artifacts(workdir: Path) -> Path | None:
+    """Copy ``workdir`` to ``$LOADERHIL_VCAN_KEEP/<name>-<time>`` if that variable is set (the guest's
+    own directories vanish with it).  Never fails the session."""
+    dest_root = os.environ.get(KEEP_ENV)
+    if not dest_root:
+        return None
+    dest = Path(dest_root) / f"{workdir.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    try:
+        shutil.copytree(workdir, dest, dirs_exist_ok=True)
+    except OSError as exc:
+        print(f"{KEEP_ENV}: could not copy {workdir} to {dest}: {exc}", file=sys.stderr)
+        return None
+    return dest
 
 
 # ------------------------------------------------------------------------------------------------

@@ -4,10 +4,11 @@ One session (module fixture), then the tests read its results:
 
 1. ``candump -L -d -r 8388608 vcan0,0:0,#FFFFFFFF`` starts (every data and error frame, kernel
    timestamps);
-2. ``loaderhil emulate-ecm --interface socketcan --channel vcan0 --json --rate-hz 200 --strategy sleep``
+2. ``loaderhil emulate-ecm --interface socketcan --channel vcan0 --json --rate-hz 100 --strategy sleep``
    starts (conftest.Procs.emulator) at nice 19; the session waits until candump has seen its
-   TRANS_SOLENOID_STATE frames;
-3. ``loaderhil run --interface socketcan --channel vcan0 --strategy sleep --rate-hz 100 --scenario S
+   TRANS_SOLENOID_STATE frames, then measures the guest's pace again with both vCPUs busy
+   (``Pace.measure(loaded=True)``);
+3. ``loaderhil run --interface socketcan --channel vcan0 --strategy sleep --rate-hz R --scenario S
    --log run.mcap --json`` plays a short scenario of operator events (manual mode, lever F, one
    upshift, lever R at speed) and stops by itself after the scenario's duration (``--duration``
    defaults to it); once its frames are on the bus, the emulator goes to SCHED_FIFO 40;
@@ -17,8 +18,13 @@ One session (module fixture), then the tests read its results:
 Everything is asserted from what crossed the bus (candump, decoded with dbc/loaderhil.dbc by
 cantools), the gateway's JSON summary and MCAP recording, and the emulator's JSON summary.
 
-Rate: 100 Hz (50 Hz when ``pace`` finds the guest more than 3x slower than quiet), the rate the 1-vCPU
-TCG guest holds with the emulator, candump and pytest beside the gateway.  Measured there (16 s runs,
+Rate R: 100 Hz, 50 Hz or 25 Hz by the slower of the module's ``pace`` and the loaded one taken just
+before the gateway starts (``Pace.gateway_rate_hz``).  On a host busy with two CPU-bound loops the
+module's pace (one vCPU busy) said 1.4-2.3 while the gateway, at the 100 or 50 Hz that gave, ran
+only 34-45 % of its deadlines.  The emulator stays at 100 Hz: its 10 ms messages at 20 ms would never
+synchronise the gateway's sequence check (a chain frame later than one DBC cycle after the previous
+is not consecutive, gateway/sequence.py), so a slow ECM is a stall the gateway counts, not a rate.
+Measured in the 1-vCPU TCG guest (16 s runs,
 emulator at nice 0, SCHED_FIFO, --log): a gateway cycle on SocketCAN costs 1.6-3 ms of the guest's
 CPU; at 200 Hz 329 of 2672 cycles were missed and the emulator, starved, went silent for up to 1.3 s
 (19 ECM watchdog timeouts).  The emulator runs at 100 Hz with ``--strategy sleep`` and SCHED_FIFO 40,
@@ -69,13 +75,13 @@ class Session:
     gateway_wall_s: float
     emulator_start_s: float
     rate_hz: int
+    pace: object                 # conftest.Pace: the slower of the module's and the one before the gateway
     notes: dict = field(default_factory=dict)
 
 
 @pytest.fixture(scope="module")
 def session(tmp_path_factory, vcan_channel, tools, pace):
     T = tools
-    rate = pace.gateway_rate_hz
     wd = tmp_path_factory.mktemp("processes")
     scen = T.write_scenario(wd / "operator_events.toml", "vcan_operator_events", DURATION_S, ACCEL, EVENTS)
     procs = T.Procs(wd, vcan_channel)
@@ -90,22 +96,29 @@ def session(tmp_path_factory, vcan_channel, tools, pace):
         log.wait_for(T.TRANS_SOLENOID_STATE, n=5, timeout=pace.timeout(120),
                      what="the emulator's TRANS_SOLENOID_STATE", proc=emu)
         emulator_start_s = time.monotonic() - t0
+        # the guest's speed now, with both vCPUs busy as they are while the gateway runs (the module's
+        # pace, one vCPU busy minutes earlier, found 1.4-2.3 on a busy host while the gateway then ran
+        # 34-45 % of its deadlines at the rate that gave): the lower of the two rates
+        now = T.Pace.measure(loaded=True)
+        T.report("processes: pace before the gateway", now.describe())
+        gw_pace = now if now.gateway_rate_hz < pace.gateway_rate_hz else pace
+        rate = gw_pace.gateway_rate_hz
         t1 = time.monotonic()
         gw = procs.gateway("--rate-hz", str(rate), "--scenario", str(scen), "--log", str(wd / "run.mcap"))
-        t_gw, t_end = T.bus_time(), time.monotonic() + pace.timeout(240)
+        t_gw, t_end = T.bus_time(), time.monotonic() + gw_pace.timeout(240)
         while gw.alive and not [f for f in log.refresh().of(T.EEC1) if f.ts >= t_gw]:
             if time.monotonic() > t_end:
-                pytest.fail(f"no EEC1 from the gateway within {pace.timeout(240):.0f} s", pytrace=False)
+                pytest.fail(f"no EEC1 from the gateway within {gw_pace.timeout(240):.0f} s", pytrace=False)
             time.sleep(0.2)
         emu.scheduling = emu.realtime()      # the gateway's loop runs: the stand-in ECM first now
-        rc_gw = gw.wait(timeout=pace.timeout(DURATION_S + 240))
+        rc_gw = gw.wait(timeout=gw_pace.timeout(DURATION_S + 240))
         gateway_wall_s = time.monotonic() - t1
         time.sleep(0.5)                      # a few more ECM frames after the gateway stopped
-        rc_emu = emu.stop(signal.SIGINT, timeout=pace.timeout(60))
-        rc_dump = procs.stop_candump(dump, log, timeout=pace.timeout(180))
+        rc_emu = emu.stop(signal.SIGINT, timeout=gw_pace.timeout(60))
+        rc_dump = procs.stop_candump(dump, log, timeout=gw_pace.timeout(180))
         sess = Session(wd, rc_gw, rc_emu, rc_dump, gw.json() if rc_gw == 0 else {},
                        emu.json() if rc_emu == 130 else {}, log, wd / "run.mcap", gateway_wall_s,
-                       emulator_start_s, rate)
+                       emulator_start_s, rate, gw_pace)
         sess.notes["gateway_stderr"] = gw.stderr()[-3000:]
         sess.notes["emulator_stderr"] = emu.stderr()[-3000:]
         sess.notes["emulator_scheduling"] = emu.scheduling
@@ -113,6 +126,9 @@ def session(tmp_path_factory, vcan_channel, tools, pace):
             T.report("processes: gateway watchdog", sess.summary["watchdog"])
             T.report("processes: gateway rate / cycles / missed / skipped", [rate] + [sess.summary[k] for k in (
                 "cycles", "missed_cycles", "skipped_deadlines")])
+            T.report("processes: gateway socket", {k: sess.summary["rx"].get(k) for k in (
+                "socket_drops", "socket_rcvbuf", "drained_at_stop", "drain_budget_ended",
+                "stale_discarded_at_start")})
         if sess.emu:
             T.report("processes: emulator timing", {"scheduling": emu.scheduling, **sess.emu["timing"]})
         T.report("processes: emulator up after (s)", round(emulator_start_s, 1))
@@ -123,14 +139,16 @@ def session(tmp_path_factory, vcan_channel, tools, pace):
 
 
 def _loop_window(log, T) -> tuple[float, float]:
-    """Bus times within which the gateway's loop read its socket: from its first EEC1 (sent in its
-    first cycle) to its second-to-last (every frame that arrived before it was read by the last cycle)."""
+    """Bus times within which the gateway's loop ran: from its first EEC1 (sent in its first cycle) to
+    its last (sent in its last cycle).  Every frame that arrived in between was received: by a cycle's
+    drain, or, when the last drain ended at its budget with frames still queued, after the loop
+    (``rx.drained_at_stop``, gateway.loop.Gateway._after_loop)."""
     eec1 = log.of(T.EEC1)
     assert len(eec1) >= 3, "the gateway sent (almost) no EEC1"
-    return eec1[0].ts, eec1[-2].ts
+    return eec1[0].ts, eec1[-1].ts
 
 
-def test_exit_statuses(session, pace):
+def test_exit_statuses(session):
     """The gateway ends by --duration (0); the emulator and candump are stopped with SIGINT (130, as
     every loaderhil command stopped by Ctrl-C; candump 0)."""
     assert session.rc_gateway == 0, session.notes["gateway_stderr"]
@@ -142,7 +160,7 @@ def test_exit_statuses(session, pace):
     # --duration: the loop ran over its whole deadline grid (executed + skipped-ahead deadlines)
     assert s["cycles"] + s["skipped_deadlines"] == n
     # liveness, scaled to the guest's measured speed (not latency)
-    assert s["cycles"] >= 0.5 * n / pace.slowness, s["missed_by_cause"]
+    assert s["cycles"] >= 0.5 * n / session.pace.slowness, s["missed_by_cause"]
     assert session.emu["ticks"] > 0 and session.emu["send_errors"] == {}
     t = session.emu["timing"]
     assert (t["rate_hz"], t["strategy"]) == (100.0, "sleep")
@@ -168,9 +186,10 @@ def test_gears_follow_the_operator_events(session, tools):
     assert emu["shifts"] >= 3 and emu["refused_downshifts"] == 0
 
 
-def test_frames_exchanged_both_ways(session, tools, dbc, pace):
+def test_frames_exchanged_both_ways(session, tools, dbc):
     """Every ECM frame on the bus while the gateway's loop ran was received by it (accepted or counted
-    as rejected), and the gateway sent each message once per period of the cycles it executed.
+    as rejected) or counted as dropped by the kernel at its full socket (``rx.socket_drops``), and the
+    gateway sent each message once per period of the cycles it executed.
 
     Judged against what was actually sent (candump's capture, the senders' own counts), not against a
     nominal rate: a busy guest sends fewer frames, a gateway that loses frames still fails."""
@@ -188,13 +207,18 @@ def test_frames_exchanged_both_ways(session, tools, dbc, pace):
         got[name] = rx["ok"][name] + sum(rx["rejected"][name].values()) + seq.get("sync", 0) \
             + seq.get("unconfirmed", 0)
     T.report("processes: ECM frames on the bus while the loop ran / received by the gateway", [on_bus, got])
+    # a frame the kernel dropped at the gateway's full socket is counted (SO_MEMINFO), never silent
+    drops = rx["socket_drops"]
+    assert drops is not None, "the gateway could not read its socket's drop counter"
+    short = 0
     for name, n in on_bus.items():
         held_at_end = 1 if "held" in rx.get("sequence", {}).get(name, {}) else 0
-        assert n <= got[name] + held_at_end and got[name] <= len(log.of(dbc.get_message_by_name(name).frame_id)), \
-            (name, on_bus, got)
+        short += max(0, n - got[name] - held_at_end)
+        assert got[name] <= len(log.of(dbc.get_message_by_name(name).frame_id)), (name, on_bus, got)
+    assert short <= drops, (on_bus, got, drops)
     # the emulator really ran (liveness, scaled): a tenth of the nominal solenoid frames at least
     loop_s = w1 - w0
-    assert on_bus["TRANS_SOLENOID_STATE"] >= 0.1 * loop_s * 100 / pace.slowness, on_bus
+    assert on_bus["TRANS_SOLENOID_STATE"] >= 0.1 * loop_s * 100 / session.pace.slowness, on_bus
     # the gateway's sends, per the deadlines of its run (gateway/tx.py: a message is due on its own
     # grid; a deadline the loop skipped ahead sends nothing, a message due then goes in the next cycle)
     cycles = s["cycles"]
@@ -207,8 +231,11 @@ def test_frames_exchanged_both_ways(session, tools, dbc, pace):
         assert tx["by_message"][name]["failed"] == 0
         if period <= per_cycle_ms:               # due at every deadline: sent in every executed cycle
             assert cycles - 1 <= sent[name] <= cycles, (name, sent[name], cycles)
-        else:                                    # a skipped due deadline: sent in the next cycle
-            assert 0.75 * grid - 2 <= sent[name] <= grid + 2, (name, sent[name], grid, s["skipped_deadlines"])
+        else:                                    # a skipped due deadline: sent in the next cycle, and
+            # never twice in one: at most once per executed cycle when the loop ran fewer than its grid
+            due = min(grid, cycles)
+            assert 0.75 * due - 2 <= sent[name] <= due + 2, (name, sent[name], grid, cycles,
+                                                              s["skipped_deadlines"])
     assert sent["EEC1"] == sent["ETC1"]
     assert tx["failed"] == 0 and tx["errors"] == {}
     assert rx["unknown_ids"] == 0 and rx["error_frames"] == 0 and rx["recv_errors"] == {}
