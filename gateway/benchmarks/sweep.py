@@ -136,7 +136,7 @@ def run(args) -> dict:
     controls = []
     # 1. the local engine, 1 and 2 workers interleaved (the load changes under us), with no Ray cluster up: an
     # idle Ray cluster's daemons (raylet, GCS, dashboard agent) take a few percent of a core, which two busy
-    # workers pay and one does not (measured: best-of-3 1.76x with the cluster up, 1.93x without, same minutes)
+    # workers pay and one does not (docs/benchmarks.md: 1.76x in a run with the cluster up, 1.93x in one without)
     for rep in range(int(args.repeats)):
         spec = _spec(args.scenario, args.points, rep)
         controls.append(_control())
