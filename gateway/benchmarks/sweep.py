@@ -43,7 +43,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--points", type=int, default=64,
                         help="points per throughput measurement (default 64: about 3 s for one worker, so that the "
                              "last point's tail and a passing burst of other load are a few percent of a run)")
-    parser.add_argument("--repeats", type=int, default=2, help="interleaved repeats of 1 and 2 workers (default 2)")
+    parser.add_argument("--repeats", type=int, default=5,
+                        help="interleaved repeats of 1 and 2 workers, best of each (default 5: on this shared "
+                             "2-core machine single repeats of one worker spread by 20 %%)")
     parser.add_argument("--no-ray", action="store_true", help="skip the Ray measurement")
     parser.add_argument("--big", type=int, default=0, metavar="N", help="also run an N-point sweep for memory")
 
