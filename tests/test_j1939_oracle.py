@@ -5,17 +5,17 @@ no duration is asserted."""
 from __future__ import annotations
 
 import itertools
-import threading
 import time
 
 import can
 import pytest
+from node_driver import NodeDriver
+from node_driver import wait_for as _wait_for
 
 from gateway.j1939.address_claim import CLAIMED
 from gateway.j1939.config import NodeSpec
 from gateway.j1939.dm import Dtc, encode_dm
 from gateway.j1939.name import Name
-from gateway.j1939.node import J1939Node
 from gateway.j1939.pgn import PGN_DM1
 
 j1939 = pytest.importorskip("j1939", reason="can-j1939 (pip install -e '.[test]')")
@@ -24,49 +24,14 @@ _n = itertools.count()
 OURS = Name(identity_number=2, manufacturer_code=2047, function=130, industry_group=3, arbitrary_address_capable=1)
 
 
-class Driver:
-    """Our node on a virtual bus, driven by a thread (recv -> on_frame, poll)."""
-
-    def __init__(self, channel, nodes):
-        self.bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-        self.events = []
-        self.node = J1939Node(nodes, self._send, on_event=lambda t, k, d: self.events.append((k, d)))
-        self.lock = threading.Lock()
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-
-    def _send(self, can_id, data):
-        self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=True))
-        return True
-
-    def start(self):
-        with self.lock:
-            self.node.start(time.monotonic_ns())
-        self.thread.start()
-        return self
-
-    def _run(self):
-        while not self._stop.is_set():
-            m = self.bus.recv(timeout=0.002)
-            with self.lock:
-                now = time.monotonic_ns()
-                if m is not None:
-                    self.node.on_frame(m, now)
-                self.node.poll(now)
-
-    def stop(self):
-        self._stop.set()
-        self.thread.join(5)
-        self.bus.shutdown()
+def Driver(channel, nodes) -> NodeDriver:
+    """Our node on a virtual bus of ``channel`` (tests/node_driver.py)."""
+    bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    return NodeDriver(bus, nodes, recv_timeout_s=0.002, join_timeout_s=5.0)
 
 
 def wait_for(cond, timeout_s=20.0):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return cond()
+    return _wait_for(cond, timeout_s, 0.01)
 
 
 def _their_ecu(channel, name, address):

@@ -21,18 +21,18 @@ from __future__ import annotations
 import shutil
 import socket
 import subprocess
-import threading
 import time
 import xml.etree.ElementTree as ET
 
 import can
 import pytest
+from node_driver import NodeDriver
+from node_driver import wait_for as _wait_for
 
 from gateway.j1939.address_claim import CLAIMED
 from gateway.j1939.config import NodeSpec
 from gateway.j1939.dm import Dtc, decode_dm, encode_dm
 from gateway.j1939.name import Name
-from gateway.j1939.node import J1939Node
 from gateway.j1939.pgn import PGN_DM1
 
 pytestmark = pytest.mark.vcan
@@ -43,52 +43,14 @@ PROPRIETARY_A = 0xEF00          # PDU1, destination-specific: what the kernel se
 PROPRIETARY_B = 0xFF42          # PDU2, broadcast: by TP.BAM
 
 
-class Driver:
-    """Our J1939 node on a SocketCAN raw socket, driven by a thread (recv -> on_frame, poll)."""
-
-    def __init__(self, channel, nodes):
-        self.bus = can.Bus(interface="socketcan", channel=channel)
-        self.events = []
-        self.node = J1939Node(nodes, self._send, on_event=lambda t, k, d: self.events.append((k, d)))
-        self.lock = threading.Lock()
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-
-    def _send(self, can_id, data):
-        try:
-            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=True), timeout=1.0)
-        except can.CanError:
-            return False
-        return True
-
-    def start(self):
-        with self.lock:
-            self.node.start(time.monotonic_ns())
-        self.thread.start()
-        return self
-
-    def _run(self):
-        while not self._stop.is_set():
-            m = self.bus.recv(timeout=0.005)
-            with self.lock:
-                now = time.monotonic_ns()
-                if m is not None:
-                    self.node.on_frame(m, now)
-                self.node.poll(now)
-
-    def stop(self):
-        self._stop.set()
-        self.thread.join(10)
-        self.bus.shutdown()
+def Driver(channel, nodes) -> NodeDriver:
+    """Our J1939 node on a SocketCAN raw socket of ``channel`` (tests/node_driver.py)."""
+    bus = can.Bus(interface="socketcan", channel=channel)
+    return NodeDriver(bus, nodes, recv_timeout_s=0.005, send_timeout_s=1.0, join_timeout_s=10.0)
 
 
 def wait_for(cond, timeout_s=120.0):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return cond()
+    return _wait_for(cond, timeout_s, 0.05)
 
 
 def _j1939_socket(channel, addr, *, broadcast=False, promisc=False):
