@@ -54,6 +54,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -633,6 +634,37 @@ def write_scenario(path: Path, name: str, duration_s: float, accel: tuple[list, 
               f"event  = {arr([e for _, e in events])}", ""]
     path.write_text("\n".join(lines))
     return path
+
+
+@dataclass
+class DrivingSession:
+    """What :func:`start_driving_in_1f` started: candump, the gateway, the emulator."""
+
+    dump: Any
+    log: CanLog
+    gateway: Any
+    emulator: Any
+    t_gateway: float                # bus time when the gateway was started
+
+
+def start_driving_in_1f(procs: Procs, workdir: Path, name: str, duration_s: float, rate_hz: int,
+                        pace: Pace) -> DrivingSession:
+    """The flood modules' session set-up: candump, then the gateway at ``rate_hz`` playing a scenario that
+    puts the lever in F at 0.3 s and presses the accelerator (recording to ``flood.mcap``), then, once its
+    EEC1 is on the bus, the emulator (it latches the lever the gateway's OPERATOR_CONTROLS have said since
+    0.3 s); returns once the emulator's solenoid frames are on the bus.  The gateway goes first: it starts
+    faster alone, and holds the fail-safe until the ECM speaks."""
+    scen = write_scenario(workdir / "drive_1f.toml", name, duration_s, ([0.0, 0.3, 0.8], [0.0, 0.0, 40.0]),
+                          [(0.0, "mode_manual"), (0.0, "lever_N"), (0.3, "lever_F")])
+    dump = procs.candump()
+    log = CanLog(dump.out_path)
+    gw = procs.gateway("--rate-hz", str(rate_hz), "--scenario", str(scen), "--log", str(workdir / "flood.mcap"))
+    t_gw = bus_time()
+    log.wait_for(EEC1, n=5, since=t_gw, timeout=pace.timeout(240), what="the gateway's EEC1", proc=gw)
+    emu = procs.emulator()
+    log.wait_for(TRANS_SOLENOID_STATE, n=5, since=bus_time(), timeout=pace.timeout(120),
+                 what="the emulator's frames", proc=emu)
+    return DrivingSession(dump, log, gw, emu, t_gw)
 
 
 def dedupe(xs) -> list:

@@ -88,22 +88,11 @@ def flood(tmp_path_factory, vcan_channel, tools, dbc, pace):
     rate = pace.gateway_rate_hz
     ch = vcan_channel
     wd = tmp_path_factory.mktemp("flood")
-    scen = T.write_scenario(wd / "drive_1f.toml", "vcan_flood_drive_1f", SCENARIO_S,
-                            ([0.0, 0.3, 0.8], [0.0, 0.0, 40.0]),
-                            [(0.0, "mode_manual"), (0.0, "lever_N"), (0.3, "lever_F")])
     procs = T.Procs(wd, ch)
     marks = {}
     try:
-        dump = procs.candump()
-        log = T.CanLog(dump.out_path)
-        # the gateway first (faster start-up alone; it holds the fail-safe until the ECM speaks), then
-        # the emulator, which latches the lever the gateway's OPERATOR_CONTROLS have said since 0.3 s
-        gw = procs.gateway("--rate-hz", str(rate), "--scenario", str(scen), "--log", str(wd / "flood.mcap"))
-        t_gw = T.bus_time()
-        log.wait_for(T.EEC1, n=5, since=t_gw, timeout=pace.timeout(240), what="the gateway's EEC1", proc=gw)
-        emu = procs.emulator()
-        log.wait_for(T.TRANS_SOLENOID_STATE, n=5, since=T.bus_time(), timeout=pace.timeout(120),
-                     what="the emulator's frames", proc=emu)
+        ds = T.start_driving_in_1f(procs, wd, "vcan_flood_drive_1f", SCENARIO_S, rate, pace)
+        dump, log, gw, emu, t_gw = ds.dump, ds.log, ds.gateway, ds.emulator, ds.t_gateway
         # wait for 1F (the ECM's ETC2), then a little driving
         t_end = time.monotonic() + pace.timeout(60)
         while not any(T.decode_in_range(dbc, f)[1]["TransCurrentGear"] == 1

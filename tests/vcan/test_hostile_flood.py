@@ -55,20 +55,11 @@ def hostile_flood(tmp_path_factory, vcan_channel, tools, pace):
     rate = pace.gateway_rate_hz
     ch = vcan_channel
     wd = tmp_path_factory.mktemp("hostile_flood")
-    scen = T.write_scenario(wd / "drive_1f.toml", "vcan_hostile_flood", SCENARIO_S,
-                            ([0.0, 0.3, 0.8], [0.0, 0.0, 40.0]),
-                            [(0.0, "mode_manual"), (0.0, "lever_N"), (0.3, "lever_F")])
     procs = T.Procs(wd, ch)
     marks: dict = {}
     try:
-        dump = procs.candump()
-        log = T.CanLog(dump.out_path)
-        gw = procs.gateway("--rate-hz", str(rate), "--scenario", str(scen), "--log", str(wd / "flood.mcap"))
-        t_gw = T.bus_time()
-        log.wait_for(T.EEC1, n=5, since=t_gw, timeout=pace.timeout(240), what="the gateway's EEC1", proc=gw)
-        emu = procs.emulator()
-        log.wait_for(T.TRANS_SOLENOID_STATE, n=5, since=T.bus_time(), timeout=pace.timeout(120),
-                     what="the emulator's frames", proc=emu)
+        ds = T.start_driving_in_1f(procs, wd, "vcan_hostile_flood", SCENARIO_S, rate, pace)
+        dump, log, gw, emu = ds.dump, ds.log, ds.gateway, ds.emulator
         time.sleep(1.0)
         marks["flood0"] = T.bus_time()
         flood = procs.start("cangen_random", ["cangen", ch, "-g", "0.1", "-e", "-I", "r", "-L", "8",
