@@ -5,6 +5,7 @@ from pathlib import Path
 
 import can
 import pytest
+from fake_time import FakeTime
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -176,17 +177,6 @@ def test_a_registered_algorithm_seals_and_checks(toy_mapping):
         assert reason == OK
     # the frames were sealed by the toy, not by TSC1 (at least one of them tells the two apart)
     assert any(j1939_tsc1_checksum(STATE_ID, m.data, m.data[7] & 0x0F) != m.data[7] >> 4 for m in frames)
-
-
-class FakeTime:
-    def __init__(self):
-        self.t = 1_000_000_000
-
-    def clock(self):
-        return self.t
-
-    def wait(self, deadline):
-        self.t = max(self.t, deadline)
 
 
 @pytest.mark.parametrize("faults,bad", [((), 0), (("bad_checksum:0.5:inf:5",), 1)])

@@ -5,6 +5,7 @@ import sys
 
 import can
 import pytest
+from fake_time import FakeTime
 
 import powertrain
 from gateway import rt
@@ -37,17 +38,6 @@ def test_the_implementations_satisfy_their_protocols(mapping, tmp_path):
         assert isinstance(rec, RecordSink) and rec.shares_gil is True
     finally:
         rec.close()
-
-
-class FakeTime:
-    def __init__(self):
-        self.t = 1_000_000_000
-
-    def clock(self):
-        return self.t
-
-    def wait(self, deadline):
-        self.t = max(self.t, deadline)
 
 
 class StrictSink:

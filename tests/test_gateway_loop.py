@@ -12,6 +12,7 @@ from pathlib import Path
 
 import can
 import pytest
+from fake_time import FakeTime
 
 from gateway.loop import Gateway, GatewayConfig
 from gateway.mapping import load_mapping
@@ -28,24 +29,6 @@ def model():
     import powertrain
 
     return powertrain.Model(powertrain.load_params(), dt_s=0.001)
-
-
-class FakeTime:
-    """A clock and a waiter: waiting jumps the clock to the deadline (+ an injected lateness)."""
-
-    def __init__(self):
-        self.t = 1_000_000_000
-        self.late = {}          # cycle index -> extra ns of lateness
-        self.work = {}          # cycle index -> ns the cycle's work takes
-        self.k = -1
-
-    def clock(self):
-        return self.t
-
-    def wait(self, deadline):
-        self.k += 1
-        self.t = max(self.t, deadline) + self.late.get(self.k, 0)
-        return 0
 
 
 class Heavy:

@@ -18,6 +18,7 @@ import random
 
 import can
 import pytest
+from fake_time import FakeTime
 
 from gateway.checksums import seal_j1939_tsc1
 from gateway.demo_scenarios import build_scenario
@@ -35,17 +36,6 @@ SOL = [IN[f"solenoid_{i}"] for i in range(1, 7)]
 FAILSAFE = (0.0,) * 6
 SCALE = 0.2                       # the shift reversal in 3.8 s
 ATTACK_FROM_S = 0.3               # the second node joins once the gateway trusts the ECM
-
-
-class FakeTime:
-    def __init__(self):
-        self.t = 1_000_000_000
-
-    def clock(self):
-        return self.t
-
-    def wait(self, deadline):
-        self.t = max(self.t, deadline)
 
 
 @pytest.fixture(scope="module")

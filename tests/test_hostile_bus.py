@@ -5,6 +5,7 @@ import io
 
 import can
 import pytest
+from fake_time import FakeTime
 
 from gateway.bus import resolve_config
 from gateway.ecm.emulator import EcmEmulator, reserved_bits
@@ -16,17 +17,6 @@ from gateway.sinks import StatusLine, status_text
 
 STATE_ID = 0x0CFF1003
 CURRENT_ID = 0x0CFF1103
-
-
-class FakeTime:
-    def __init__(self):
-        self.t = 1_000_000_000
-
-    def clock(self):
-        return self.t
-
-    def wait(self, deadline):
-        self.t = max(self.t, deadline)
 
 
 @pytest.fixture(scope="module")
