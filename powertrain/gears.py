@@ -41,6 +41,13 @@ def gear_name(gear: int) -> str:
 
 def gear_to_solenoids(gear: int) -> tuple[int, ...]:
     """The six on/off solenoid commands (solenoid_1..solenoid_6) for a signed gear -4..4."""
+    try:
+        return _GEAR_SOLENOIDS[gear]       # the ECM emulator asks every 10 ms tick: a table, derived below
+    except (KeyError, TypeError):
+        return _gear_to_solenoids(gear)
+
+
+def _gear_to_solenoids(gear: int) -> tuple[int, ...]:
     g = int(gear)
     if g != gear or g not in GEAR_CLUTCHES:
         raise ValueError(f"gear must be an integer in -4..4, got {gear!r}")
@@ -48,7 +55,8 @@ def gear_to_solenoids(gear: int) -> tuple[int, ...]:
     return tuple(1 if k in on else 0 for k in range(1, N_CLUTCHES + 1))
 
 
-_SOLENOIDS_GEAR = {gear_to_solenoids(g): g for g in GEARS}
+_GEAR_SOLENOIDS: dict[int, tuple[int, ...]] = {g: _gear_to_solenoids(g) for g in GEARS}
+_SOLENOIDS_GEAR = {bits: g for g, bits in _GEAR_SOLENOIDS.items()}
 
 
 def _as_bits(solenoids: Iterable[float]) -> tuple[int, ...]:
@@ -64,6 +72,12 @@ def solenoids_to_gear(solenoids: Iterable[float], strict: bool = False) -> int:
     Clutch 3 alone is neutral (0).  Any other combination that is not a gear (one clutch, none, or a
     tie-up) gives 0, or raises ``ValueError`` with ``strict=True``.
     """
+    try:                                   # six 0/1 ints (the shift logic's list): no conversion needed
+        gear = _SOLENOIDS_GEAR.get(tuple(solenoids)) if len(solenoids) == N_CLUTCHES else None  # type: ignore[arg-type]
+    except TypeError:                      # not sized (an iterator): the general path
+        gear = None
+    if gear is not None:
+        return gear
     bits = _as_bits(solenoids)
     gear = _SOLENOIDS_GEAR.get(bits)
     if gear is None:
