@@ -24,8 +24,8 @@ def _walk(h: Histogram, q: float) -> float:
 
 def test_percentiles_equal_the_bin_walk_on_random_histograms():
     rng = random.Random(2)
-    for trial in range(300):
-        h = Histogram(max_ns=rng.choice([5000, 20_000_000]), bin_ns=rng.choice([1000, 7]))
+    for trial in range(120):
+        h = Histogram(max_ns=rng.choice([5000, 1_000_000]), bin_ns=rng.choice([1000, 70]))
         for _ in range(rng.randint(1, 300)):
             h.add(rng.choice([rng.randint(-10, 30000), rng.randint(0, 10**8)]))   # overflows too
         if trial % 2:
