@@ -72,12 +72,10 @@ def solenoids_to_gear(solenoids: Iterable[float], strict: bool = False) -> int:
     Clutch 3 alone is neutral (0).  Any other combination that is not a gear (one clutch, none, or a
     tie-up) gives 0, or raises ``ValueError`` with ``strict=True``.
     """
-    try:                                   # six 0/1 ints (the shift logic's list): no conversion needed
-        gear = _SOLENOIDS_GEAR.get(tuple(solenoids)) if len(solenoids) == N_CLUTCHES else None  # type: ignore[arg-type]
-    except TypeError:                      # not sized (an iterator): the general path
-        gear = None
-    if gear is not None:
-        return gear
+    if isinstance(solenoids, (list, tuple)) and len(solenoids) == N_CLUTCHES:
+        gear = _SOLENOIDS_GEAR.get(tuple(solenoids))    # six 0/1 values (the shift logic's list): no conversion
+        if gear is not None:
+            return gear
     bits = _as_bits(solenoids)
     gear = _SOLENOIDS_GEAR.get(bits)
     if gear is None:

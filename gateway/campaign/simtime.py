@@ -88,6 +88,9 @@ class SimBench:
         tc1 = mapping.codec.by_name.get("TC1")
         self.req = (Tc1Requester(self.gw_bus, tc1, operator, wall_offset_ns=wall_offset_ns)
                     if tc1 is not None and operator.req_times else None)
+        #: per step of the run: the operator columns' sample index and whether a column moved (_prepare)
+        self._idx: list[int] = []
+        self._chg: list[bool] = []
         self.t0 = self._start(t0_ns)
         self.k = 0
         self.full_cycles = 0
@@ -123,8 +126,7 @@ class SimBench:
             b.shutdown()
         # the per-step lists (a case's steps each): freed now, not left for the cyclic collector to
         # traverse element by element with the rest of the bench
-        self._idx: list[int] = []
-        self._chg: list[bool] = []
+        self._idx, self._chg = [], []
 
     def summary(self) -> dict:
         s = self.gw.summary()
