@@ -39,7 +39,6 @@ from __future__ import annotations
 import signal
 import sys
 import threading
-import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any
@@ -118,10 +117,11 @@ class Gateway:
         self.wd = EcmWatchdog(mapping.watchdog_timeout_ms * 1e6, mapping.watchdog_hold_ms * 1e6,
                               mapping.recover_frames)
         self.telemetry = tel = Telemetry(self.recorder)
-        self._wall_offset_ns = tel.wall_offset_ns = time.time_ns() - rt.now_ns()
+        self._wall_offset_ns = tel.wall_offset_ns = rt.clock_offset_ns()
         self.rx = Receiver(mapping, watchdog=self.wd, telemetry=tel, op=self.op, cab_mode=self.cab_mode,
                            solenoid_inputs={i for n, i in IN.items() if n.startswith("solenoid_")},
-                           channel_name=cfg.channel_name, max_events_per_reason=cfg.max_events_per_reason)
+                           channel_name=cfg.channel_name, max_events_per_reason=cfg.max_events_per_reason,
+                           clock=clock)
         self.j1939 = (GatewayJ1939(mapping, cfg.j1939_config, claim_wait_ms=cfg.j1939_claim_wait_ms,
                                    channel_name=cfg.channel_name, event=tel.event,
                                    wall_offset=lambda: tel.wall_offset_ns) if cfg.j1939 else None)
@@ -199,7 +199,7 @@ class Gateway:
         self.wd.reset(t0)
         rec = self.recorder
         # share the sink's log-time base (epoch anchored to CLOCK_MONOTONIC)
-        self._wall_offset_ns = off = rec.now_ns() - rt.now_ns()
+        self._wall_offset_ns = off = rt.clock_offset_ns(rec.now_ns)
         tel = self.telemetry
         tel.t0, tel.wall_offset_ns = t0, off
         inputs = self.model.inputs

@@ -35,12 +35,14 @@ and local access only.  Nothing here reads a clock: times are passed in.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import can
 import numpy as np
 import numpy.typing as npt
 
+from gateway import rt
 from gateway.bus import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, error_frame_classes
 from gateway.interfaces import NullRecorder, OperatorState, RecordSink
 from gateway.mapping import RxSpec, SignalMapping
@@ -110,13 +112,25 @@ def validate_ecm_frame(spec: RxSpec, arbitration_id: int, data: bytes | bytearra
     return OK, values, counter
 
 
-def arrival_ns(timestamp_s: float, now_ns: int, wall_offset_ns: int) -> int:
+def arrival_ns(timestamp_s: float, now_ns: int, wall_offset_ns: int,
+               clock: Callable[[], int] | None = None) -> int:
     """A frame's arrival on the monotonic clock: its bus timestamp (epoch seconds, shifted by the
     log-time offset) when that is set, not in the future and less than 1 s old; else ``now_ns``
-    (the drain time)."""
+    (the drain time).
+
+    "Not in the future" is judged against the time the frame was read, not the drain's start:
+    ``now_ns`` is the time the cycle woke, and a drain of up to half a period (more on a starved
+    machine) reads frames that arrived after it.  Those keep their own timestamp when ``clock()``
+    (read only then) says they are in the past.  Clamping them to ``now_ns`` moved a frame earlier
+    than it arrived, up to the drain's length, and the sequence checker's "not sooner than the ECM
+    can send" rule then rejected a genuine frame as ``too_early`` (seen in the vcan suite on a busy
+    host: one TRANS_SOLENOID_CURRENT frame at 25 Hz)."""
     if timestamp_s:
         t = int(timestamp_s * 1e9) - wall_offset_ns
-        if t <= now_ns and now_ns - t < MAX_FRAME_AGE_NS:
+        if t <= now_ns:
+            if now_ns - t < MAX_FRAME_AGE_NS:
+                return t
+        elif clock is not None and t <= clock():
             return t
     return now_ns
 
@@ -175,8 +189,10 @@ class Receiver:
 
     def __init__(self, mapping: SignalMapping, *, watchdog: EcmWatchdog, telemetry: Telemetry,
                  op: OperatorState, cab_mode: bool, solenoid_inputs: set[int], channel_name: str,
-                 max_events_per_reason: int):
+                 max_events_per_reason: int, clock: Callable[[], int] = rt.now_ns):
         self.mapping = mapping
+        #: the loop's clock: read only for a frame stamped after the drain's start (arrival_ns)
+        self.clock = clock
         self.wd = watchdog
         self.tel = telemetry
         self.op = op
@@ -279,7 +295,10 @@ class Receiver:
         ts = msg.timestamp
         if ts:
             t = int(ts * 1e9) - self.wall_offset_ns
-            if t <= now and now - t < MAX_FRAME_AGE_NS:
+            if t <= now:
+                if now - t < MAX_FRAME_AGE_NS:
+                    arr = t
+            elif t <= self.clock():               # arrived during the drain, after the cycle woke
                 arr = t
         seq = r.seq
         if reason is OK and seq is not None:
@@ -384,8 +403,8 @@ class Receiver:
                 op.direction = names.get(int(v), "N")
             else:
                 setattr(op, key, v)
-        self.sink.signals(mc.name, arrival_ns(msg.timestamp, now, self.wall_offset_ns) + self.wall_offset_ns,
-                          values)
+        off = self.wall_offset_ns
+        self.sink.signals(mc.name, arrival_ns(msg.timestamp, now, off, self.clock) + off, values)
 
     def cab_timed_out(self, now: int, timeout_ms: float) -> None:
         """The cab has been silent for ``timeout_ms`` at ``now``: release the accelerator (once)."""
