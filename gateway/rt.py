@@ -18,6 +18,7 @@ import gc
 import os
 import threading
 import time
+from collections.abc import Callable
 
 try:
     from gateway import _rt
@@ -28,6 +29,25 @@ else:
     _RT_IMPORT_ERROR = None
 
 now_ns = time.monotonic_ns
+
+
+def clock_offset_ns(other: Callable[[], int] = time.time_ns, mono: Callable[[], int] = now_ns,
+                    samples: int = 7) -> int:
+    """``other() - mono()`` (the wall clock's offset from the monotonic one, by default), measured
+    ``samples`` times between two monotonic reads; the pair with the shortest bracket wins (its
+    midpoint).  One plain difference is off by as long as the process is preempted between the two
+    reads, which on a starved guest is milliseconds: every frame timestamp is then shifted by that
+    much against the loop's clock."""
+    best_w = 1 << 62
+    off = 0
+    for _ in range(max(1, samples)):
+        a = mono()
+        o = other()
+        b = mono()
+        if b - a < best_w:
+            best_w = b - a
+            off = o - (a + (b - a) // 2)
+    return off
 
 #: default spin before each deadline: the fewest host-induced late wake-ups below the RT-throttling
 #: limit in the interleaved comparison of docs/gateway.md ("Wake strategy"); costs ~73 % of a core

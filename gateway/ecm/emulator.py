@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import signal
 import threading
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -159,7 +158,7 @@ class EcmEmulator:
                        "output_rpm": 0.0, "engine_rpm": 0.0, "input_rpm": 0.0}
         self.t0: int | None = None
         # frame timestamps on this clock's base (a simulated-time bench pins it)
-        self._wall_offset_ns = wall_offset_ns if wall_offset_ns is not None else time.time_ns() - rt.now_ns()
+        self._wall_offset_ns = wall_offset_ns if wall_offset_ns is not None else rt.clock_offset_ns()
         self._next_tick = 0
         #: the emulator as a J1939 node (claim 0x03, requests, DM1 from the diagnosis): j1939_node.py
         self.j1939 = EcmJ1939(self.sender.send, self.msgs, wall_offset_ns=self._wall_offset_ns) if j1939 else None

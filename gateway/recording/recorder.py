@@ -32,6 +32,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+from gateway import rt
+
 from .backend import BackendFactory, BackendUnavailable, RecorderBackend, decimated_state
 from .backend_process import ProcessBackend
 from .backend_thread import ThreadBackend
@@ -97,7 +99,7 @@ class Recorder:
         else:
             self.path = Path(path)
         self.metadata = dict(metadata or {})
-        self._epoch_ns = time.time_ns() - time.monotonic_ns()
+        self._epoch_ns = rt.clock_offset_ns()      # the best of a few bracketed reads (gateway.rt)
         #: why the backend is not the configured one (None if it is)
         self.writer_note: str | None = None
         args = (self.path, stream, cfg, self.metadata, dbc_codec, self._epoch_ns)
