@@ -12,6 +12,10 @@ one for an ECM frame).
 
 :func:`pending` drains what a bus has already received, never blocking and never raising.
 
+:func:`data_frame` builds the classic data frame every sender of the loop sends (python-can's
+``can.Message`` with the same fields ``can.Message(timestamp=, arbitration_id=, is_extended_id=,
+data=, check=False)`` sets), in half the time of the keyword constructor.
+
 :class:`SafeSender` wraps ``bus.send(msg, timeout=0)``: a full transmit queue (ENOBUFS, python-can
 issue 2004), a bus error, bus-off or a down interface is counted by reason and reported as ``False``;
 nothing is raised into the real-time loop and nothing waits.
@@ -108,6 +112,47 @@ def pending(bus: can.BusABC, limit: int,
             return
         n += 1
         yield msg
+
+
+#: the fields of a can.Message that data_frame() sets (python-can 4.x): if python-can's message has
+#: others, data_frame falls back to the constructor (an unset slot would raise when read)
+_MESSAGE_FIELDS = frozenset(("arbitration_id", "bitrate_switch", "channel", "data", "dlc", "error_state_indicator",
+                             "is_error_frame", "is_extended_id", "is_fd", "is_remote_frame", "is_rx", "timestamp"))
+
+
+def _data_frame_new(timestamp: float, arbitration_id: int, is_extended_id: bool,
+                    data: bytes | bytearray) -> can.Message:
+    # can.Message.__init__ without its keyword parsing and default handling: ~0.3 us instead of ~0.65 us
+    # a frame, ~520 frames per simulated second in a campaign (the constructor's own conversions:
+    # the data as a bytearray, not copied when it is one; the dlc its length)
+    msg = _new_message(can.Message)
+    msg.timestamp = timestamp
+    msg.arbitration_id = arbitration_id
+    msg.is_extended_id = is_extended_id
+    msg.is_remote_frame = False
+    msg.is_error_frame = False
+    msg.channel = None
+    msg.is_fd = False
+    msg.is_rx = True
+    msg.bitrate_switch = False
+    msg.error_state_indicator = False
+    msg.data = buf = data if isinstance(data, bytearray) else bytearray(data)
+    msg.dlc = len(buf)
+    return msg
+
+
+def _data_frame_init(timestamp: float, arbitration_id: int, is_extended_id: bool,
+                     data: bytes | bytearray) -> can.Message:
+    return can.Message(timestamp=timestamp, arbitration_id=arbitration_id, is_extended_id=is_extended_id,
+                       data=data, check=False)
+
+
+_new_message = object.__new__
+#: ``data_frame(timestamp, arbitration_id, is_extended_id, data) -> can.Message``: a classic data frame,
+#: the same as ``can.Message(..., check=False)`` with those four fields (chosen once, at import)
+data_frame: Callable[[float, int, bool, bytes | bytearray], can.Message] = (
+    _data_frame_new if set(getattr(can.Message, "__slots__", ())) - {"__weakref__"} == _MESSAGE_FIELDS
+    and "__dict__" not in dir(can.Message) else _data_frame_init)
 
 
 #: getsockopt(SOL_SOCKET, SO_MEMINFO): the socket's memory counters (u32 each, linux/sock_diag.h);

@@ -28,9 +28,7 @@ import math
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any
 
-import can
-
-from gateway.bus import SafeSender
+from gateway.bus import SafeSender, data_frame
 from gateway.interfaces import NullRecorder, OperatorState, RecordSink
 from gateway.mapping import TxSpec
 from gateway.rx import RxState
@@ -259,8 +257,7 @@ class TxSchedule:
                         if st.next_due < nxt:
                             nxt = st.next_due
                         continue
-                msg = can.Message(timestamp=ts, arbitration_id=st.msg_id, is_extended_id=st.is_ext,
-                                  data=data, check=False)
+                msg = data_frame(ts, st.msg_id, st.is_ext, data)
                 if send(msg):
                     st.sent += 1
                     st.pending = False
@@ -293,8 +290,7 @@ class TxSchedule:
             f = st.fault
             if f.next_release_ns <= deadline:
                 for data in f.release(deadline):
-                    msg = can.Message(timestamp=ts, arbitration_id=st.msg_id, is_extended_id=st.is_ext,
-                                      data=data, check=False)
+                    msg = data_frame(ts, st.msg_id, st.is_ext, data)
                     if self.sender.send(msg):
                         st.sent += 1
                         self.sink.frame(msg, direction="tx", bus=self.channel_name)

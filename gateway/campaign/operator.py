@@ -23,7 +23,7 @@ from collections.abc import Callable, Sequence
 import can
 import numpy as np
 
-from gateway.bus import SafeSender
+from gateway.bus import SafeSender, data_frame
 from gateway.interfaces import OperatorState
 from gateway.scenario_input import ScenarioOperator
 
@@ -171,7 +171,7 @@ class Tc1Requester:
         if g is None:
             return
         self.values[self.i_gear] = g
-        msg = can.Message(timestamp=(now_ns + self.wall_offset_ns) / 1e9, arbitration_id=self.mc.frame_id,
-                          is_extended_id=self.mc.is_extended, data=self.mc.encode_values(self.values), check=False)
+        msg = data_frame((now_ns + self.wall_offset_ns) / 1e9, self.mc.frame_id, self.mc.is_extended,
+                         self.mc.encode_values(self.values))
         if self.sender.send(msg):
             self.sent += 1

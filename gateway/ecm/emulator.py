@@ -33,7 +33,7 @@ from typing import Any
 import can
 
 from gateway import rt
-from gateway.bus import SafeSender, pending
+from gateway.bus import SafeSender, data_frame, pending
 from gateway.ecm.diagnostics import DiagConfig, SensorMonitor
 from gateway.ecm.faults import FaultPlan
 from gateway.ecm.j1939_node import EcmJ1939
@@ -341,8 +341,7 @@ class EcmEmulator:
                 data = bytes(b)
         if f is not None and f.hit("wrong_dlc", t_s, fno, m.name):
             data = data[:7]
-        msg = can.Message(timestamp=(now_ns + self._wall_offset_ns) / 1e9, arbitration_id=m.mc.frame_id,
-                          is_extended_id=m.mc.is_extended, data=data, check=False)
+        msg = data_frame((now_ns + self._wall_offset_ns) / 1e9, m.mc.frame_id, m.mc.is_extended, data)
         if self.sender.send(msg):
             m.sent += 1
         m.counter = (counter + 1) & 0x0F
