@@ -68,7 +68,9 @@ class SensorMonitor:
             return None
         # plausibility of the shaft speeds (only when a gear is engaged and steady)
         implausible = False
-        fresh = all(ages[s] <= c.lost_timeout_s and not na[s] for s in ("output", "input"))
+        lost_s = c.lost_timeout_s
+        # both shaft speeds fresh (spelled out: a generator per 10 ms tick costs more than the test)
+        fresh = ages["output"] <= lost_s and not na["output"] and ages["input"] <= lost_s and not na["input"]
         if engaged and not shifting and fresh and ratio > 0:
             err = abs(abs(input_rpm) - abs(output_rpm) * ratio)
             if err > c.tol_rpm + c.tol_frac * abs(input_rpm):

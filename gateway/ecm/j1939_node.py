@@ -28,6 +28,7 @@ from typing import Any
 
 import can
 
+from gateway.bus import data_frame
 from gateway.j1939.address_claim import CANNOT_CLAIM
 from gateway.j1939.config import J1939Config, NodeSpec, load_config
 from gateway.j1939.dm import Dtc, encode_dm
@@ -67,6 +68,8 @@ class EcmJ1939:
         self.previous: dict[tuple[int, int], int] = {}
         self.lamps = {"mil": 0, "red_stop": 0, "amber_warning": 0, "protect": 0}
         self._last_sent: tuple | None = None
+        #: the DM1 state (active DTCs, lamps) as last computed by tick(); None: to be computed again
+        self._state: tuple | None = None
         self._next_dm1 = 0
         self.dm1_sent = 0
         self.cleared = 0
@@ -80,8 +83,7 @@ class EcmJ1939:
 
     # ---------------------------------------------------------------------------------------------
     def _send(self, can_id: int, data: bytes) -> bool:
-        return self._send_msg(can.Message(timestamp=(self._now + self.wall_offset_ns) / 1e9, arbitration_id=can_id,
-                                          is_extended_id=True, data=data, check=False))
+        return self._send_msg(data_frame((self._now + self.wall_offset_ns) / 1e9, can_id, True, data))
 
     @staticmethod
     def _due_now(m: Any) -> Callable[[int, int], None]:
@@ -101,6 +103,7 @@ class EcmJ1939:
         """DM11: clear the active DTCs (a fault still present comes back at the next tick)."""
         self.previous.update(self.active)
         self.active.clear()
+        self._state = None
         self.cleared += 1
         self._next_dm1 = 0
         return ACK
@@ -112,6 +115,7 @@ class EcmJ1939:
         self.active.clear()
         self.previous.clear()
         self._last_sent = None
+        self._state = None
         self._next_dm1 = t0
         self.silenced = False
         self.node.start(now)
@@ -134,15 +138,27 @@ class EcmJ1939:
             for m in self.msgs:
                 m.next_due = _NEVER
             return
-        want = {DTC_TABLE[(s, f)] for s, f in faulty.items() if f is not None and (s, f) in DTC_TABLE}
-        for key in want:
-            if key not in self.active:
-                self.active[key] = self.previous.pop(key, 0) + 1
-        for key in [k for k in self.active if k not in want]:
-            self.previous[key] = self.active.pop(key)
-        self.lamps["amber_warning"] = 1 if self.active else 0
-        self.lamps["red_stop"] = 1 if reaction == "neutral" else 0
-        state = (tuple(sorted(self.active)), tuple(sorted(self.lamps.items())))
+        active = self.active
+        # (signal, None) is in no table entry: a healthy signal raises nothing
+        want = {DTC_TABLE[sf] for sf in faulty.items() if sf in DTC_TABLE}
+        changed = False
+        if want or active:                  # else nothing to raise or to clear (the common tick)
+            for key in want:
+                if key not in active:
+                    active[key] = self.previous.pop(key, 0) + 1
+                    changed = True
+            for key in [k for k in active if k not in want]:
+                self.previous[key] = active.pop(key)
+                changed = True
+        lamps = self.lamps
+        amber = 1 if active else 0
+        red = 1 if reaction == "neutral" else 0
+        state = self._state
+        # the sorted tuples only when the DTCs or the lamps changed (they are compared every 10 ms)
+        if changed or state is None or lamps["amber_warning"] != amber or lamps["red_stop"] != red:
+            lamps["amber_warning"] = amber
+            lamps["red_stop"] = red
+            state = self._state = (tuple(sorted(active)), tuple(sorted(lamps.items())))
         if state != self._last_sent or now >= self._next_dm1:
             if not node.claimers[0].may_send(now):
                 return
