@@ -54,9 +54,13 @@ _REPORTS: dict[str, Callable[[Any], float]] = {
 }
 
 
+#: the most payloads a message keeps (then they are forgotten and found again)
+PAYLOAD_MEMO = 1024
+
+
 class _EcmMsg:
     __slots__ = ("mc", "spec", "period_ns", "next_due", "counter", "frame_no", "values", "fill",
-                 "fill_lists", "fill_reports", "name", "sent", "seal", "corrupt", "reserved")
+                 "fill_lists", "fill_reports", "name", "sent", "seal", "corrupt", "reserved", "payloads")
 
     def __init__(self, spec: RxSpec, input_names: dict[int, str]):
         self.spec = spec
@@ -106,6 +110,12 @@ class _EcmMsg:
         self.fill_reports = tuple((vi, _REPORTS[src]) for vi, src, _i, _s, _o in fill if src in _REPORTS)
         #: the bits no signal covers, as 1s (J1939: reserved bits are sent as 1; dbc/README.md)
         self.reserved = reserved_bits(spec.mc)
+        #: values (a tuple) -> the sealed payload, for frames sent without a fault; None where equal
+        #: values need not give equal bytes: an IEEE float signal (-0.0 == 0.0), a checksum over a
+        #: counter that is not one of the values
+        self.payloads: dict[tuple, bytes] | None = (
+            {} if not any(s.is_float for s in spec.mc.signals) and (spec.seal is None or spec.counter_idx >= 0)
+            else None)
 
 
 class EcmEmulator:
@@ -325,22 +335,29 @@ class EcmEmulator:
                 counter = (m.counter + 1) & 0x0F
         if spec.counter_idx >= 0:
             vals[spec.counter_idx] = counter
-        data = m.mc.encode_values(vals)
-        if m.reserved:
-            n = len(data)
-            data = (int.from_bytes(data, "little") | m.reserved).to_bytes(n, "little")
-        if oor:
-            vals[m.fill[0][0]] = saved
-        seal = m.seal
-        if seal is not None:
-            data = seal(m.mc.frame_id, data, counter)
-            if f is not None and f.hit("bad_checksum", t_s, fno, m.name):
+        memo = m.payloads if f is None else None
+        if memo is not None:
+            # no fault: the payload is a function of the values alone, and they repeat (a solenoid
+            # pattern or current holds for seconds, the counter cycles through 16): ~97 % of the frames
+            # of a campaign are found here, for a tuple and a lookup instead of encode + seal
+            key = tuple(vals)
+            data = memo.get(key)
+            if data is None:
+                data = _payload(m, vals, counter)
+                if len(memo) >= PAYLOAD_MEMO:
+                    memo.clear()
+                memo[key] = data
+        else:
+            data = _payload(m, vals, counter)
+            if oor:
+                vals[m.fill[0][0]] = saved
+            if m.seal is not None and f is not None and f.hit("bad_checksum", t_s, fno, m.name):
                 b = bytearray(data)
                 byte, bits = m.corrupt
                 b[byte] ^= bits
                 data = bytes(b)
-        if f is not None and f.hit("wrong_dlc", t_s, fno, m.name):
-            data = data[:7]
+            if f is not None and f.hit("wrong_dlc", t_s, fno, m.name):
+                data = data[:7]
         msg = data_frame((now_ns + self._wall_offset_ns) / 1e9, m.mc.frame_id, m.mc.is_extended, data)
         if self.sender.send(msg):
             m.sent += 1
@@ -375,6 +392,19 @@ class EcmEmulator:
                 "selected_gears": [[t, gear_name(g)] for t, g in lg.history[-200:]],
                 "faults_applied": dict(self.faults.applied),
                 **({"j1939": self.j1939.summary()} if self.j1939 is not None else {})}
+
+
+def _payload(m: _EcmMsg, vals: list, counter: int) -> bytes:
+    """The frame of ``m`` for ``vals`` (its counter ``counter`` among them): encoded, the reserved bits
+    set, sealed (checksum) when the message has one."""
+    data = m.mc.encode_values(vals)
+    if m.reserved:
+        n = len(data)
+        data = (int.from_bytes(data, "little") | m.reserved).to_bytes(n, "little")
+    seal = m.seal
+    if seal is not None:
+        data = seal(m.mc.frame_id, data, counter)
+    return data
 
 
 def _age_s(now_ns: int, seen_ns: int) -> float:
