@@ -78,6 +78,8 @@ __all__ = ["OK", "WRONG_DLC", "BAD_CHECKSUM", "OUT_OF_RANGE", "FD_FRAME", "COUNT
 
 #: a frame timestamp further than this in the past is not trusted as its arrival time
 MAX_FRAME_AGE_NS = 1_000_000_000
+#: the most frame-check verdicts a message keeps (then they are forgotten and found again)
+VERDICT_MEMO = 1024
 
 
 def validate_ecm_frame(spec: RxSpec, arbitration_id: int, data: bytes | bytearray,
@@ -143,7 +145,7 @@ class RxState:
 
     __slots__ = ("spec", "seq", "ok", "rejected", "name", "last_values", "watched",
                  "solenoid", "last_ok_ns", "sync", "remote", "dup_seen", "cycle_told", "pend_values",
-                 "pend_arr")
+                 "pend_arr", "verdicts")
 
     def __init__(self, spec: RxSpec, solenoid_inputs: set[int]):
         self.spec = spec
@@ -167,6 +169,9 @@ class RxState:
         #: a change of one of its inputs starts a solenoid latency probe
         self.solenoid = any(mi in solenoid_inputs for _, mi, _, _ in spec.slots)
         self.last_ok_ns: int | None = None
+        #: (identifier, payload) -> validate_ecm_frame's verdict: a pure function of the two, and an
+        #: ECM's payloads repeat (its values hold for seconds, the counter cycles through 16)
+        self.verdicts: dict[tuple[int, bytes], tuple[str, Any, int]] = {}
 
     @property
     def prev_counter(self) -> int:
@@ -289,7 +294,15 @@ class Receiver:
         if msg.is_fd:
             reason, values, counter = FD_FRAME, None, -1
         else:
-            reason, values, counter = validate_ecm_frame(spec, fid, data)
+            key = (fid, bytes(data))
+            verdicts = r.verdicts
+            verdict = verdicts.get(key)
+            if verdict is None:
+                verdict = validate_ecm_frame(spec, fid, data)
+                if len(verdicts) >= VERDICT_MEMO:
+                    verdicts.clear()
+                verdicts[key] = verdict
+            reason, values, counter = verdict
         # arrival_ns(), inlined (every frame that passed the checks)
         arr = now
         ts = msg.timestamp
