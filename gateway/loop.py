@@ -297,16 +297,19 @@ class Gateway:
                 tel.await_speed.append(arr)
             sol.clear()
         outputs = self._outputs
+        # the outputs as plain floats, once per cycle: the send fills and the summary tracking below
+        # read some of them (a numpy scalar read and compare costs several times a list's)
+        out = outputs.tolist()
         # 6. send what is due
         tx = self.tx
         if deadline >= tx.next_check_ns:
-            tx.send_due(deadline, outputs)
+            tx.send_due(deadline, out)
         # summary tracking
-        gear = outputs[self._o_gear]
+        gear = out[self._o_gear]
         if gear != tel.last_gear:
             tel.last_gear = gear
             tel.gears_seen.append((round(t_s, 3), int(gear)))
-        tieup = (int(outputs[self._o_faults]) & FAULT_TIEUP) != 0
+        tieup = (int(out[self._o_faults]) & FAULT_TIEUP) != 0
         if tieup:
             tel.tieup_cycles += 1
             if tel.tieup_first_s is None:
@@ -314,7 +317,7 @@ class Gateway:
         if tieup != tel.tieup:
             tel.tieup = tieup
             tel.event(deadline, "model_tieup", {"on": tieup})
-        acc = outputs[self._o_acc]
+        acc = out[self._o_acc]
         if acc > tel.peak_acc:
             tel.peak_acc = float(acc)
         elif acc < tel.peak_dec:

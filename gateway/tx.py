@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Mapping
+from operator import attrgetter
 from typing import Any
 
 from gateway.bus import SafeSender, data_frame
@@ -69,16 +70,23 @@ def model_fill(spec: TxSpec) -> Fill:
 
 def operator_fill(spec: TxSpec, op: OperatorState, direction_values: Mapping[str, int]) -> Fill:
     """The operator's controls -> the operator message (the gateway plays the cab)."""
-    named = spec.named
     dv = direction_values
+    direction = spec.named.get("direction")
+    # the other controls: read with one attrgetter call per frame (a tuple even for one control),
+    # each with its value index and DBC range; the direction (a name) looked up in the DBC's values
+    others = [(key, slot) for key, slot in spec.named.items() if key != "direction"]
+    slots = tuple(slot for _key, slot in others)
+    keys = [key for key, _slot in others]
+    get: Callable[[OperatorState], tuple] = (attrgetter(*keys) if len(keys) > 1
+                                             else (lambda o: (getattr(o, keys[0]),)) if keys else (lambda o: ()))
 
     def fill(vals: list, out: list, now: int) -> None:
-        for key, (vi, lo, hi) in named.items():
-            v: float
-            if key == "direction":
-                v = dv.get(op.direction, dv["N"])
-            else:
-                v = getattr(op, key)
+        v: float
+        if direction is not None:
+            vi, lo, hi = direction
+            v = dv.get(op.direction, dv["N"])
+            vals[vi] = lo if v < lo else hi if v > hi else v
+        for (vi, lo, hi), v in zip(slots, get(op)):
             if v < lo:
                 v = lo
             elif v > hi:
@@ -225,9 +233,9 @@ class TxSchedule:
             self.faulted = [st for st in self.states if st.fault is not None]
         self.next_check_ns = min((st.next_due for st in self.states), default=_NEVER)
 
-    def send_due(self, deadline: int, outputs: Any) -> None:
-        """Send every message due at ``deadline`` (or awaiting a retry); ``outputs``: the model's."""
-        out = outputs.tolist()
+    def send_due(self, deadline: int, out: Any) -> None:
+        """Send every message due at ``deadline`` (or awaiting a retry); ``out``: the model's outputs, a
+        list (``outputs.tolist()``, made once per cycle by the loop; the fills index it)."""
         retries = self.retries
         tel = self.tel
         send = self.sender.send
