@@ -78,7 +78,11 @@ class CaptureSink:
         self._rows = np.empty((capacity, len(OUTPUTS)), dtype=np.float64)
         self._t = np.empty(capacity, dtype=np.int64)
         self._n = 0
-        self._inner_frame = self.inner.frame
+        # forwarded per frame and per signal set: nothing to forward to a NullRecorder (a case run
+        # without a recording), bound here once
+        null = type(self.inner) is NullRecorder     # exactly: a subclass may record
+        self._inner_frame = None if null else self.inner.frame
+        self._inner_signals = None if null else self.inner.signals
         self._inner_state = self.inner.state
         #: the earliest log time at which :meth:`state` keeps anything (the engine skips calls before it)
         self.next_state_ns = _FAR_PAST
@@ -94,7 +98,8 @@ class CaptureSink:
         # message itself: a tuple of plain values is untracked by the cyclic collector, a kept
         # can.Message is traversed by every full collection for the rest of the session
         self._frames.append((log_time_ns, msg.timestamp, direction, msg.arbitration_id, msg.data))
-        return self._inner_frame(msg, direction=direction, bus=bus, log_time_ns=log_time_ns)
+        f = self._inner_frame
+        return f(msg, direction=direction, bus=bus, log_time_ns=log_time_ns) if f is not None else True
 
     @property
     def frames(self) -> list[tuple[int, str, int, bytes]]:
@@ -109,7 +114,8 @@ class CaptureSink:
                 for t, ts, d, fid, data in fr]
 
     def signals(self, message_name: str, log_time_ns: int, values: Sequence[float]) -> bool:
-        return self.inner.signals(message_name, log_time_ns, values)
+        f = self._inner_signals
+        return f(message_name, log_time_ns, values) if f is not None else True
 
     def state(self, log_time_ns: int, outputs: Sequence[float]) -> bool:
         if log_time_ns < self.next_state_ns:          # the common case: neither grid keeps this step
