@@ -264,9 +264,12 @@ class EcmEmulator:
                 self.requested_gear = None
                 self._tc1_last_ns = None
             seen = self._seen
+            # seconds since each speed was last received (0 before its first frame: not yet judged)
+            se, so, si = seen["engine_rpm"], seen["output_rpm"], seen["input_rpm"]
             logic.limp = self.monitor.update(
-                t_s, ages={"engine": _age_s(now_ns, seen["engine_rpm"]), "output": _age_s(now_ns, seen["output_rpm"]),
-                           "input": _age_s(now_ns, seen["input_rpm"])},
+                t_s, ages={"engine": (now_ns - se) / 1e9 if se >= 0 else 0.0,
+                           "output": (now_ns - so) / 1e9 if so >= 0 else 0.0,
+                           "input": (now_ns - si) / 1e9 if si >= 0 else 0.0},
                 na=self._na, engine_rpm=inp["engine_rpm"], output_rpm=inp["output_rpm"],
                 input_rpm=inp["input_rpm"], ratio=RATIOS.get(logic.current_gear, 0.0),
                 engaged=logic.current_gear != 0 and logic.selected_gear == logic.current_gear,
@@ -405,11 +408,6 @@ def _payload(m: _EcmMsg, vals: list, counter: int) -> bytes:
     if seal is not None:
         data = seal(m.mc.frame_id, data, counter)
     return data
-
-
-def _age_s(now_ns: int, seen_ns: int) -> float:
-    """Seconds since a speed was last received (0 before its first frame: not yet judged)."""
-    return (now_ns - seen_ns) / 1e9 if seen_ns >= 0 else 0.0
 
 
 def reserved_bits(mc: Any) -> int:

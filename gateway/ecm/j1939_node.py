@@ -47,6 +47,7 @@ DTC_TABLE: dict[tuple[str, str], tuple[int, int]] = {
     ("input", "implausible"): (161, 2),
 }
 DM1_PERIOD_NS = 1_000_000_000
+_NO_DTCS: frozenset[tuple[int, int]] = frozenset()
 _NEVER = 1 << 62
 
 
@@ -139,8 +140,8 @@ class EcmJ1939:
                 m.next_due = _NEVER
             return
         active = self.active
-        # (signal, None) is in no table entry: a healthy signal raises nothing
-        want = {DTC_TABLE[sf] for sf in faulty.items() if sf in DTC_TABLE}
+        # only a diagnosis (a non-empty name) is in the table: with none, nothing to look up
+        want = {DTC_TABLE[sf] for sf in faulty.items() if sf in DTC_TABLE} if any(faulty.values()) else _NO_DTCS
         changed = False
         if want or active:                  # else nothing to raise or to clear (the common tick)
             for key in want:
