@@ -209,7 +209,9 @@ class Gateway:
         # the cycle's callables, bound once
         self._on_frame = on_frame = self.rx.on_frame
         self._recv_error = tel.recv_error
-        self._inputs = inputs
+        # the inputs written each cycle through a memoryview of the model's array: the same float64
+        # buffer, at half a numpy scalar write's cost
+        self._inputs = memoryview(inputs)
         self._outputs = self.model.outputs
         self._step = self.model.step
         self._rec_state = rec.state

@@ -91,6 +91,9 @@ class SimBench:
         #: per step of the run: the operator columns' sample index and whether a column moved (_prepare)
         self._idx: list[int] = []
         self._chg: list[bool] = []
+        #: the model's input and output arrays as memoryviews (the C core writes the same buffers)
+        self._inp_view = memoryview(model.inputs)
+        self._out_view = memoryview(model.outputs)
         self.t0 = self._start(t0_ns)
         self.k = 0
         self.full_cycles = 0
@@ -247,7 +250,10 @@ class SimBench:
         gw = self.gw
         tel = gw.telemetry
         model = self.model
-        inp, out = model.inputs, model.outputs
+        out = model.outputs
+        # the same buffers through memoryviews: a plain float read or write costs half a numpy
+        # scalar's, and the per-step reads and compares below are most of a light step
+        inp, out_v = self._inp_view, self._out_view
         step = model.step
         t0, P = self.t0, self.period
         chg, idx = self._chg, self._idx
@@ -270,11 +276,11 @@ class SimBench:
                 sv = service[i] if service is not None else op.service_brake_pct
                 inp[i_brake] = sv if sv > left else left
             step()
-            g = out[o_gear]
+            g = out_v[o_gear]
             if g != last_gear:
                 last_gear = g
                 tel.gears_seen.append((round(k * P / 1e9, 3), int(g)))
-            acc = out[o_acc]
+            acc = out_v[o_acc]
             if acc > peak_acc:
                 peak_acc = float(acc)
             elif acc < peak_dec:
