@@ -213,6 +213,7 @@ class Gateway:
         # buffer, at half a numpy scalar write's cost
         self._inputs = memoryview(inputs)
         self._outputs = self.model.outputs
+        self._out_view = memoryview(self.model.outputs)
         self._step = self.model.step
         self._rec_state = rec.state
         tel.event(now, "start", {"rate_hz": self.config.rate_hz, "mapping": self.mapping.source,
@@ -299,9 +300,10 @@ class Gateway:
                 tel.await_speed.append(arr)
             sol.clear()
         outputs = self._outputs
-        # the outputs as plain floats, once per cycle: the send fills and the summary tracking below
-        # read some of them (a numpy scalar read and compare costs several times a list's)
-        out = outputs.tolist()
+        # the outputs as plain floats for the send fills and the summary tracking below: read through
+        # a memoryview of the array (a few reads a cycle; a numpy scalar read and compare costs
+        # several times as much, a tolist() of all of them more than the reads)
+        out = self._out_view
         # 6. send what is due
         tx = self.tx
         if deadline >= tx.next_check_ns:

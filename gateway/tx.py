@@ -38,7 +38,8 @@ from gateway.watchdog import HOLD, RELEASE, STARTING, STATUS_CODE, EcmWatchdog
 from powertrain.signals import OUT
 
 #: ``fill(values, outputs, now_ns)``: write the message's signal values (``values``, in the codec's
-#: signal order) from the model ``outputs`` (a list) at send time ``now_ns``
+#: signal order) from the model ``outputs`` at send time ``now_ns`` (indexed only: a list, or the loop's
+#: memoryview of the output array)
 Fill = Callable[[list, list, int], None]
 #: kind -> factory binding a fill function to one message
 FillFactory = Callable[[TxSpec], Fill]
@@ -234,8 +235,9 @@ class TxSchedule:
         self.next_check_ns = min((st.next_due for st in self.states), default=_NEVER)
 
     def send_due(self, deadline: int, out: Any) -> None:
-        """Send every message due at ``deadline`` (or awaiting a retry); ``out``: the model's outputs, a
-        list (``outputs.tolist()``, made once per cycle by the loop; the fills index it)."""
+        """Send every message due at ``deadline`` (or awaiting a retry); ``out``: the model's outputs as
+        plain floats by index (the loop's memoryview of the output array, or a list; the fills and the
+        fault insertion only index it, during this call)."""
         retries = self.retries
         tel = self.tel
         send = self.sender.send
