@@ -219,7 +219,7 @@ class SimBench:
                 h = d + half
                 if emu_q or emu_next() <= h or (req is not None and req.next_due_ns <= h):
                     self.t = h                    # the peers (SimBench._peers, inlined)
-                    if req_poll is not None:
+                    if req_poll is not None and req.next_due_ns <= h:     # (else its poll does nothing)
                         req_poll(h)
                     emu_poll(h)
                     self.peer_polls += 1
