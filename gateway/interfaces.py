@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, Protocol, cast, runtime_checkable
 
 import can
 import numpy as np
@@ -81,6 +81,22 @@ class ModelLike(Protocol):
     outputs: npt.NDArray[np.float64]
 
     def step(self) -> None: ...
+
+
+class FloatView(Protocol):
+    """A float64 array's elements by index as plain floats (:func:`float_view`)."""
+
+    def __getitem__(self, i: int, /) -> float: ...
+
+    def __setitem__(self, i: int, v: float, /) -> None: ...
+
+
+def float_view(array: npt.NDArray[np.float64]) -> FloatView:
+    """A :class:`ModelLike`'s ``inputs`` or ``outputs`` (1-D, C-contiguous float64) as a memoryview: the
+    same buffer, read as Python floats and written as float64, at about half a numpy scalar access's
+    cost (the loop reads and writes several per cycle; bind it once, the arrays live as long as the
+    model)."""
+    return cast(FloatView, memoryview(cast(Any, array)))
 
 
 @runtime_checkable

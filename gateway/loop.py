@@ -47,7 +47,16 @@ import can
 
 from gateway import rt
 from gateway.bus import SafeSender, pending, socket_meminfo
-from gateway.interfaces import ModelLike, NullRecorder, OperatorSource, OperatorState, Peer, RecordSink, Waiter
+from gateway.interfaces import (
+    ModelLike,
+    NullRecorder,
+    OperatorSource,
+    OperatorState,
+    Peer,
+    RecordSink,
+    Waiter,
+    float_view,
+)
 from gateway.j1939.hook import GatewayJ1939
 from gateway.mapping import SignalMapping, TxSpec
 from gateway.rx import Receiver
@@ -211,9 +220,9 @@ class Gateway:
         self._recv_error = tel.recv_error
         # the inputs written each cycle through a memoryview of the model's array: the same float64
         # buffer, at half a numpy scalar write's cost
-        self._inputs = memoryview(inputs)
+        self._inputs = float_view(inputs)
         self._outputs = self.model.outputs
-        self._out_view = memoryview(self.model.outputs)
+        self._out_view = float_view(self.model.outputs)
         self._step = self.model.step
         self._rec_state = rec.state
         tel.event(now, "start", {"rate_hz": self.config.rate_hz, "mapping": self.mapping.source,

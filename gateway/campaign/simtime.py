@@ -40,6 +40,7 @@ from gateway.campaign.lockstep_bus import LockstepBus
 from gateway.campaign.operator import CaseOperator, Tc1Requester, bind_j1939_requests
 from gateway.ecm import EcmEmulator, FaultPlan, ShiftConfig
 from gateway.ecm.diagnostics import DiagConfig
+from gateway.interfaces import float_view
 from gateway.loop import Gateway, GatewayConfig
 from powertrain.signals import IN, OUT
 
@@ -92,8 +93,8 @@ class SimBench:
         self._idx: list[int] = []
         self._chg: list[bool] = []
         #: the model's input and output arrays as memoryviews (the C core writes the same buffers)
-        self._inp_view = memoryview(model.inputs)
-        self._out_view = memoryview(model.outputs)
+        self._inp_view = float_view(model.inputs)
+        self._out_view = float_view(model.outputs)
         self.t0 = self._start(t0_ns)
         self.k = 0
         self.full_cycles = 0
@@ -196,7 +197,6 @@ class SimBench:
         gw_q = _waiting(self.gw_bus)          # truthy while frames wait for the gateway
         emu_q = _waiting(self.emu_bus)
         emu_poll, emu_next = emu.poll, emu.next_action_ns
-        req_poll = req.poll if req is not None else None
         op_steps = self._op_steps
         n_ops = len(op_steps)
         i_op = bisect.bisect_left(op_steps, self.k)
@@ -219,8 +219,8 @@ class SimBench:
                 h = d + half
                 if emu_q or emu_next() <= h or (req is not None and req.next_due_ns <= h):
                     self.t = h                    # the peers (SimBench._peers, inlined)
-                    if req_poll is not None and req.next_due_ns <= h:     # (else its poll does nothing)
-                        req_poll(h)
+                    if req is not None and req.next_due_ns <= h:     # (else its poll does nothing)
+                        req.poll(h)
                     emu_poll(h)
                     self.peer_polls += 1
                 k += 1
