@@ -6,7 +6,7 @@ import errno
 import can
 import pytest
 
-from gateway.bus import BusConfigError, SafeSender, open_bus, pending, resolve_config
+from gateway.bus import _MESSAGE_FIELDS, BusConfigError, SafeSender, data_frame, open_bus, pending, resolve_config
 
 
 @pytest.fixture
@@ -95,3 +95,18 @@ def test_pending_drains_without_blocking_and_reports_errors():
     assert [type(e) for e in errors] == [can.CanOperationError]     # ...and is reported, not raised
     q = Queue([OSError("down")])
     assert list(pending(q, 100)) == []                               # no callback: silently ended
+
+
+@pytest.mark.parametrize("data", [b"\x01\x02\x03\x04\x05\x06\x07\x08", bytearray(b"\xff\x00"), b""])
+def test_data_frame_is_the_keyword_constructors_message(data):
+    ref = can.Message(timestamp=1704067200.001, arbitration_id=0x18F00503, is_extended_id=True, data=data,
+                      check=False)
+    msg = data_frame(1704067200.001, 0x18F00503, True, data)
+    assert type(msg) is can.Message
+    # every field python-can's message has, with the same value and type (the data a bytearray, taken
+    # as is when it is one, like the constructor)
+    assert set(can.Message.__slots__) - {"__weakref__"} == _MESSAGE_FIELDS
+    for f in _MESSAGE_FIELDS:
+        assert getattr(msg, f) == getattr(ref, f) and type(getattr(msg, f)) is type(getattr(ref, f)), f
+    assert (msg.data is data) == (ref.data is data)
+    assert msg.equals(ref) and repr(msg) == repr(ref)
