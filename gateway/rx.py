@@ -46,6 +46,7 @@ from gateway import rt
 from gateway.bus import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, error_frame_classes
 from gateway.interfaces import NullRecorder, OperatorState, RecordSink
 from gateway.mapping import RxSpec, SignalMapping
+from gateway.memo import remember
 from gateway.sequence import (
     COUNTER_BACKWARD,
     COUNTER_REPEAT,
@@ -298,10 +299,7 @@ class Receiver:
             verdicts = r.verdicts
             verdict = verdicts.get(key)
             if verdict is None:
-                verdict = validate_ecm_frame(spec, fid, data)
-                if len(verdicts) >= VERDICT_MEMO:
-                    verdicts.clear()
-                verdicts[key] = verdict
+                verdict = remember(verdicts, key, validate_ecm_frame(spec, fid, data), VERDICT_MEMO)
             reason, values, counter = verdict
         # arrival_ns(), inlined (every frame that passed the checks)
         arr = now

@@ -40,6 +40,7 @@ from gateway.ecm.j1939_node import EcmJ1939
 from gateway.ecm.runner import EmulatorTiming, run_loop
 from gateway.ecm.shift_logic import RATIOS, ShiftConfig, ShiftLogic
 from gateway.mapping import RxSpec, SignalMapping, na_value
+from gateway.memo import remember
 from powertrain.gears import gear_name
 from powertrain.signals import OUT
 
@@ -346,10 +347,7 @@ class EcmEmulator:
             key = tuple(vals)
             data = memo.get(key)
             if data is None:
-                data = _payload(m, vals, counter)
-                if len(memo) >= PAYLOAD_MEMO:
-                    memo.clear()
-                memo[key] = data
+                data = remember(memo, key, _payload(m, vals, counter), PAYLOAD_MEMO)
         else:
             data = _payload(m, vals, counter)
             if oor:
