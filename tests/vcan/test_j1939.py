@@ -7,7 +7,8 @@ In the vcan guest (the stock Debian kernel has ``can-j1939``; run-in-vm loads it
   claim, decodes the NAME and honours it (its arbitrary-address-capable node moves);
 * a 100-byte message sent through a kernel J1939 socket (Python ``socket.CAN_J1939``) to loaderhil's
   0x80 is transferred by TP.CMDT (the kernel as originator, loaderhil as responder: CTS, EndOfMsgAck)
-  and reassembled; one sent to global (TP.BAM) is reassembled too;
+  and reassembled; one sent to global (TP.BAM) is reassembled too (a transfer that a J1939-21 timer ended,
+  as our counts show, is sent again: the kernel's packets can come later than T1 on a starved guest);
 * loaderhil's TP.BAM (a DM1 with four DTCs) is received and reassembled by a kernel J1939 socket;
 * with ``loaderhil emulate-ecm`` as a separate process and ``loaderhil test`` running a campaign in
   real time: the address claims of all three nodes are in the recording, and a frozen output speed
@@ -104,21 +105,48 @@ def test_j1939acd_claims_our_address_and_we_honour_it(gateway_node, vcan_channel
         procs.close()
 
 
-def test_kernel_socket_cmdt_and_bam_reassembled_by_us(gateway_node, vcan_channel):
+#: our TP receiver's counts that say a session ended by a J1939-21 timer or an abort (tp_ prefixed in the
+#: node's summary): on a starved guest the kernel's packets can come later than T1 (750 ms) allows
+TIMER_ENDED = ("tp_cmdt_timeout", "tp_bam_timeout", "tp_abort_received", "tp_dt_without_session")
+
+
+def _tp_counts(d) -> dict:
+    with d.lock:
+        return dict(d.node.summary()["counts"])
+
+
+def _send_by_kernel_tp(d, s, channel, payload, pgn, da, attempts=3) -> int:
+    """Send ``payload`` through the kernel's J1939 socket ``s`` and wait until our node reassembled it.  A
+    session that a J1939-21 timer (or the peer's abort) ended, which our counts show, is correct protocol
+    behaviour on a starved guest, not a defect: the transfer is sent again (at most ``attempts`` times).
+    Anything else fails at once, with all the counts.  Returns the retries."""
+    for retry in range(attempts):
+        before = _tp_counts(d)
+        s.sendto(payload, (channel, socket.J1939_NO_NAME, pgn, da))
+        if wait_for(lambda: any(p == pgn for _, p, *_ in list(d.node.tp_messages)), timeout_s=30.0):
+            return retry
+        after = _tp_counts(d)
+        ended = {k: after.get(k, 0) - before.get(k, 0) for k in TIMER_ENDED if after.get(k, 0) != before.get(k, 0)}
+        assert ended, f"PGN 0x{pgn:04X} not reassembled, no timer or abort ended it: {after}"
+    pytest.fail(f"PGN 0x{pgn:04X} not reassembled in {attempts} transfers, each ended by a timer or an abort: "
+                f"{_tp_counts(d)}", pytrace=False)
+
+
+def test_kernel_socket_cmdt_and_bam_reassembled_by_us(gateway_node, vcan_channel, tools):
     d = gateway_node
     payload = bytes((i * 7 + 3) & 0xFF for i in range(100))
+    bam = payload[:50]
     s = _j1939_socket(vcan_channel, 0x20, broadcast=True)
     try:
-        s.sendto(payload, (vcan_channel, socket.J1939_NO_NAME, PROPRIETARY_A, 0x80))     # TP.CMDT to us
-        assert wait_for(lambda: any(p == PROPRIETARY_A for _, p, *_ in list(d.node.tp_messages))), d.node.counts
-        bam = payload[:50]
-        s.sendto(bam, (vcan_channel, socket.J1939_NO_NAME, PROPRIETARY_B, socket.J1939_NO_ADDR))  # TP.BAM
-        assert wait_for(lambda: any(p == PROPRIETARY_B for _, p, *_ in list(d.node.tp_messages))), d.node.counts
+        retries = [_send_by_kernel_tp(d, s, vcan_channel, payload, PROPRIETARY_A, 0x80),             # TP.CMDT to us
+                   _send_by_kernel_tp(d, s, vcan_channel, bam, PROPRIETARY_B, socket.J1939_NO_ADDR)]  # TP.BAM
     finally:
         s.close()
     with d.lock:
         got = {(pgn, sa, da): data for _, pgn, sa, da, data in d.node.tp_messages}
         counts = dict(d.node.summary()["counts"])
+    tools.report("j1939 kernel TP: transfers sent again after a timer or abort (CMDT, BAM); our TP counts",
+                 [retries, {k: v for k, v in counts.items() if k.startswith("tp_")}])
     assert got[(PROPRIETARY_A, 0x20, 0x80)] == payload
     assert got[(PROPRIETARY_B, 0x20, 0xFF)] == bam
     assert counts["tp_cmdt_complete"] == 1 and counts["tp_bam_complete"] == 1
