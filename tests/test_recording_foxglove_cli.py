@@ -78,13 +78,28 @@ async def _subscribe(url: str, topic: str, n: int = 3, timeout: float = 30.0) ->
         return got
 
 
+def _subscribe_reconnecting(proc, url: str, topic: str, n: int = 3) -> list[dict]:
+    """:func:`_subscribe` as the Foxglove app does it: it reconnects when the server closes the connection,
+    here up to twice, as long as the served command runs.  foxglove-sdk drops a client whose control queue
+    fills (a slow client on a loaded machine: close code 1005, seen in full suite runs for ``demo`` and for
+    ``run``), and a reconnect right after that can be refused once."""
+    for attempt in range(3):
+        try:
+            return asyncio.run(_subscribe(url, topic, n=n))
+        except (websockets.exceptions.ConnectionClosed, ConnectionRefusedError):
+            if attempt == 2 or proc.poll() is not None:
+                raise
+            time.sleep(0.2)
+    raise AssertionError("unreachable")
+
+
 def test_run_serves_decoded_signals_live(tmp_path):
     proc, url, _lines = _start(["run", "-i", "virtual", "-c", f"fox-{os.getpid()}", "--with-emulator",
                                 "--scenario", str(REPO / "scenarios" / "reversal_run1.toml"), "--duration", "20",
                                 "--no-realtime", "--foxglove", "127.0.0.1:0", "--log", str(tmp_path / "live.mcap")])
     try:
-        engine = asyncio.run(_subscribe(url, "/signals/EEC1"))                # sent by the gateway
-        solenoids = asyncio.run(_subscribe(url, "/signals/TRANS_SOLENOID_STATE"))   # received from the ECM
+        engine = _subscribe_reconnecting(proc, url, "/signals/EEC1")                        # sent by the gateway
+        solenoids = _subscribe_reconnecting(proc, url, "/signals/TRANS_SOLENOID_STATE")     # received from the ECM
     finally:
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)
@@ -102,20 +117,7 @@ def test_demo_serves_live_across_its_scenarios(tmp_path):
     # client on a busy machine has subscribed
     proc, url, _lines = _start(["demo", "--only", "shift_reversal", "--foxglove", "127.0.0.1:0"])
     try:
-        # the Foxglove app reconnects when the server closes the connection (seen once in a full suite run
-        # on a loaded machine: close code 1005 while the demo ran; cause not found): so does this client,
-        # up to twice, as long as the demo runs
-        for attempt in range(3):
-            try:
-                got = asyncio.run(_subscribe(url, "/model/state", n=2))
-                break
-            # (foxglove-sdk drops a client whose control queue fills, a slow one on a loaded machine; a
-            # refused reconnect while the demo still runs is retried the same way: seen once in a full
-            # suite run, the retry that followed a ConnectionClosed was refused)
-            except (websockets.exceptions.ConnectionClosed, ConnectionRefusedError):
-                if attempt == 2 or proc.poll() is not None:
-                    raise
-                time.sleep(0.2)
+        got = _subscribe_reconnecting(proc, url, "/model/state", n=2)
     finally:
         proc.kill()
         proc.wait(30)
