@@ -31,7 +31,8 @@ the fail-safe values, or on recovery the latest valid frame of every message.
 
 The receiver is bound to its collaborators when the loop starts (:meth:`Receiver.start`: the
 model's input array, the record sink's methods, the time base); the per-frame code is then attribute
-and local access only.  Nothing here reads a clock: times are passed in.
+and local access only.  Times are passed in; the loop's clock (``Receiver(clock=...)``, injected) is
+read only for a frame whose bus timestamp is later than the drain's start (:func:`arrival_ns`).
 """
 from __future__ import annotations
 
