@@ -154,6 +154,18 @@ def _strangers(T, dbc, log, marks):
             and not _own_j1939_frame(f, own)]
 
 
+def _ambiguous(log, marks):
+    """Frames that the filter above took for our J1939 nodes' and that may be cangen's after all: in the
+    random mix's window, with a payload no frame of ours had before the flood.  A random identifier has
+    a J1939 network-management PDU format and one of our source addresses about once in 4,000 extended
+    frames, and is then filtered out with ours (the likely cause of a quiet fresh clone's 1499 of 1500).
+    The same frames in the window with a payload of ours seen before (a claim, a DM1) are ours: strict."""
+    own = _own_j1939(log, marks["flood0"])
+    ours = {(f.can_id, f.data) for f in log.frames if f.ts < marks["flood0"] and _own_j1939_frame(f, own)}
+    return [f for f in log.frames if marks["flood0"] <= f.ts <= marks["mix_end"] and not f.err
+            and _own_j1939_frame(f, own) and (f.can_id, f.data) not in ours]
+
+
 def _targeted(T, log):
     return [f for f in log.of(T.TRANS_SOLENOID_STATE) if not _is_emulator_state_frame(f.data)]
 
@@ -201,7 +213,11 @@ def test_random_identifiers_counted_as_unknown(flood, tools, dbc):
     s, log = flood["s"], flood["log"]
     assert log.drops == 0
     strangers = _strangers(T, dbc, log, flood["marks"])
-    assert len(strangers) == N_MIX                        # candump saw every frame cangen sent
+    ambiguous = _ambiguous(log, flood["marks"])
+    T.report("flood: cangen -m frames found / sent / look like our J1939 nodes' (not counted as cangen's)",
+             [len(strangers), N_MIX, len(ambiguous)])
+    # candump saw every frame cangen sent: all of them, but for the ones that look like ours
+    assert N_MIX - len(ambiguous) <= len(strangers) <= N_MIX, [f"{f.can_id:08X}#{f.data.hex()}" for f in ambiguous]
     classic = [f for f in strangers if not f.fd]
     fd = [f for f in strangers if f.fd]
     kinds = {"std": sum(not f.ext for f in classic), "ext": sum(f.ext for f in classic),
