@@ -44,6 +44,7 @@ Measured figures are collected with ``report()`` and printed at the end of the r
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -253,19 +254,26 @@ def pace(request) -> Pace:
     return p
 
 
-def on_time_periods(frames: list[Frame], expect_ms: float) -> dict:
-    """The periods of ``frames`` that their sender kept: those up to 1.5x ``expect_ms``.
+def grid_period(frames: list[Frame], expect_ms: float) -> dict:
+    """The period of the absolute schedule ``frames`` were sent on, near ``expect_ms``.
 
-    A longer one is a cycle the sender missed or skipped, or a stall of the guest (it counts them
-    itself: the gateway's ``missed_cycles``/``skipped_deadlines``, the emulator's ``skipped_polls``);
-    the frame after it comes back on the sender's absolute schedule.  So the median of the kept
-    periods is the period the sender schedules, however busy the guest, and a message sent at twice
-    its period keeps none (``kept_share`` 0)."""
+    Both senders keep an absolute schedule (deadline ``t0 + k*period``) and send late when the guest
+    delays them: a frame ``L`` late makes one period ``L`` longer and the next ``L`` shorter, and a
+    skipped slot (the senders count them: the gateway's ``skipped_deadlines``, the emulator's
+    ``skipped_polls``) makes one period a multiple.  Each period is counted as the number of
+    schedule slots it spans, ``max(1, floor(d / expect + 0.25))`` (one slot up to 1.75x), and the
+    schedule's period is the frames' time span over the slots.  A late frame thus costs nothing as
+    long as it is less than 0.75 of a period late; the median of the periods up to 1.5x, used
+    before, dropped the long period of a late pair and kept the short one, and read 7.5 ms for a
+    10 ms schedule in a guest that delayed one cycle in five (quiet fresh clone, EEC1: p10 5.0 ms,
+    p90 16.3 ms).  ``one_slot_share`` is the share of periods that span one slot: a message sent at
+    twice its period has almost none."""
     ts = [f.ts for f in frames]
     d = [(b - a) * 1000.0 for a, b in zip(ts, ts[1:])]
-    kept = [x for x in d if x <= 1.5 * expect_ms]
-    return {"n": len(d), "kept_share": round(len(kept) / len(d), 3) if d else 0.0,
-            "median_kept_ms": round(statistics.median(kept), 2) if kept else None}
+    slots = [max(1, math.floor(x / expect_ms + 0.25)) for x in d]
+    return {"n": len(d), "slots": sum(slots),
+            "one_slot_share": round(slots.count(1) / len(d), 3) if d else 0.0,
+            "grid_period_ms": round((ts[-1] - ts[0]) * 1000.0 / sum(slots), 3) if d else None}
 
 
 def sender_period_ms(dbc_ms: float, loop_hz: float | None) -> float:

@@ -53,12 +53,12 @@ DURATION_S = 8.0
 EVENTS = [(0.0, "mode_manual"), (0.0, "lever_N"), (0.5, "lever_F"), (2.5, "upshift"), (4.0, "lever_R")]
 ACCEL = ([0.0, 0.5, 1.0], [0.0, 0.0, 60.0])
 
-# Median cycle time of each message on the bus, relative to its GenMsgCycleTime.  Measured in the
-# TCG guest (see docs/vcan-vm.md, "The vcan suite"): the medians of the gateway's and the emulator's
-# frames are within 1 % of the DBC cycle time; single periods spread (p10/p90 about -30/+40 % for the
-# 10 ms frames) and stalls of the guest give gaps of 100-250 ms.  The median is what the schedule
-# controls; 25 % keeps the check meaningful (a message sent every other cycle is +100 %) with margin
-# for a loaded guest.
+# The schedule's period of each message on the bus, relative to its GenMsgCycleTime
+# (conftest.grid_period).  Measured in the TCG guest (see docs/vcan-vm.md, "The vcan suite"): single
+# periods spread (p10/p90 about -30/+40 % for the 10 ms frames, 5 and 16 ms in a guest that delayed one
+# cycle in five) and stalls of the guest give gaps of 100-250 ms; the schedule's period is what the
+# sender controls.  25 % keeps the check meaningful (a message sent every other cycle is +100 %, and
+# spans two slots) with margin for a loaded guest.
 PERIOD_TOLERANCE = 0.25
 
 
@@ -342,11 +342,10 @@ def test_candump_cycle_times_match_the_dbc(session, tools, dbc):
     """Each message's period on the bus is the period its sender schedules: the DBC cycle time (or the
     gateway's loop period, if longer: 50 Hz in a slow guest).
 
-    Judged on the periods the sender kept (conftest.on_time_periods): a period over 1.5x is a cycle
-    the sender missed or skipped, or a stall of the guest, which the senders count themselves and the
-    host's load decides; the median of the others is what the schedule controls (25 % tolerance:
-    single periods spread about +-10-30 % in the guest).  At least a quarter of the periods must be
-    kept: a message sent at twice its period keeps none."""
+    Judged on the period of the schedule the frames were sent on (conftest.grid_period): a late frame
+    or a skipped slot is the guest's load, which the senders count themselves; the schedule's period
+    is what the sender controls (25 % tolerance).  At least half the periods must span one slot: a
+    message sent at twice its period has almost none."""
     T = tools
     stats, bad = {}, []
     t0, t1 = _loop_window(session.log, T)               # while the gateway's loop ran
@@ -354,10 +353,11 @@ def test_candump_cycle_times_match_the_dbc(session, tools, dbc):
         msg = dbc.get_message_by_frame_id(cid)
         expect = T.sender_period_ms(msg.cycle_time, session.rate_hz if cid in T.GATEWAY_TX else None)
         frames = [f for f in session.log.of(cid) if t0 <= f.ts <= t1]
-        st = {**T.period_stats(frames), **T.on_time_periods(frames, expect), "dbc_ms": msg.cycle_time,
+        st = {**T.period_stats(frames), **T.grid_period(frames, expect), "dbc_ms": msg.cycle_time,
               "expect_ms": expect}
         stats[msg.name] = st
-        if st["kept_share"] < 0.25 or abs(st["median_kept_ms"] - expect) > PERIOD_TOLERANCE * expect:
+        if (st["one_slot_share"] < 0.5 or st["grid_period_ms"] is None
+                or abs(st["grid_period_ms"] - expect) > PERIOD_TOLERANCE * expect):
             bad.append((msg.name, st))
     T.report("processes: candump cycle times per message", stats)
     assert bad == []
