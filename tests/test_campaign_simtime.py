@@ -120,3 +120,12 @@ def test_shipped_cases_kpis_identical_across_engines_and_to_the_baseline(mapping
         assert b.summary["engine"]["full_cycles"] > 1.5 * a.summary["engine"]["full_cycles"]
         if current:
             assert case_kpis(a, camp.baseline_kpis) == base["campaigns"]["shift_quality"][case.name], case.name
+
+
+def test_an_unknown_engine_is_refused_by_name(mapping):
+    """The engines are a registry (simtime.ENGINES), chosen once per run."""
+    from gateway.campaign.simtime import ENGINES
+
+    assert set(ENGINES) == {"cycle", "event"}
+    with pytest.raises(ValueError, match=r"mode must be one of \['cycle', 'event'\], not 'fast'"):
+        _run(mapping, "fast")

@@ -142,13 +142,11 @@ class SimBench:
         return s
 
     def run(self, duration_s: float, mode: str = "event") -> None:
-        n = int(round(duration_s * self.rate_hz))
-        if mode == "cycle":
-            self._run_cycles(n)
-        elif mode == "event":
-            self._run_events(n)
-        else:
-            raise ValueError(f"mode must be 'event' or 'cycle', not {mode!r}")
+        """Advance by ``duration_s`` with the engine named ``mode`` (:data:`ENGINES`)."""
+        engine = ENGINES.get(mode)
+        if engine is None:
+            raise ValueError(f"mode must be one of {sorted(ENGINES)}, not {mode!r}")
+        engine(self, int(round(duration_s * self.rate_hz)))
 
     # ------------------------------------------------------------------------------------------
     def _peers(self, half: int) -> None:
@@ -339,6 +337,11 @@ class SimBench:
         gw.cycles += m
 
 
+#: the engines by name: one full cycle per step (the reference), and the event-driven one
+ENGINES: dict[str, Callable[[SimBench, int], None]] = {"cycle": SimBench._run_cycles,
+                                                       "event": SimBench._run_events}
+
+
 class _Pending:
     """Truthy while frames wait on a bus that counts them with ``pending()``; always, on one that cannot."""
 
@@ -356,4 +359,4 @@ def _waiting(bus: Any) -> Any:
     return bus.queue if isinstance(bus, LockstepBus) else _Pending(bus)
 
 
-__all__ = ["SimBench", "SIM_T0_NS", "SIM_WALL_OFFSET_NS"]
+__all__ = ["ENGINES", "SimBench", "SIM_T0_NS", "SIM_WALL_OFFSET_NS"]
