@@ -78,28 +78,37 @@ async def _subscribe(url: str, topic: str, n: int = 3, timeout: float = 30.0) ->
         return got
 
 
-def _subscribe_reconnecting(proc, url: str, topic: str, n: int = 3) -> list[dict]:
-    """:func:`_subscribe` as the Foxglove app does it: it reconnects when the server closes the connection,
-    here up to twice, as long as the served command runs.  foxglove-sdk drops a client whose control queue
-    fills (a slow client on a loaded machine: close code 1005, seen in full suite runs for ``demo`` and for
-    ``run``), and a reconnect right after that can be refused once."""
-    for attempt in range(3):
+def _subscribe_reconnecting(proc, url: str, topic: str, n: int = 3, lines: list[str] | None = None,
+                            patience_s: float = 90.0) -> list[dict]:
+    """:func:`_subscribe` as the Foxglove app does it: it reconnects when the server closes the connection
+    or refuses it, for as long as the served command runs (here up to ``patience_s``).  foxglove-sdk drops a
+    client whose control queue fills (a slow client on a loaded machine: close code 1005, seen in full
+    suite runs for ``demo`` and for ``run``), and a reconnect right after that can be refused.  When it
+    gives up, the command's state and the end of its stderr (``lines``) are in the message."""
+    deadline = time.monotonic() + patience_s
+    attempts = 0
+    while True:
+        attempts += 1
         try:
             return asyncio.run(_subscribe(url, topic, n=n))
-        except (websockets.exceptions.ConnectionClosed, ConnectionRefusedError):
-            if attempt == 2 or proc.poll() is not None:
-                raise
-            time.sleep(0.2)
-    raise AssertionError("unreachable")
+        except (websockets.exceptions.ConnectionClosed, ConnectionRefusedError) as exc:
+            if proc.poll() is not None or time.monotonic() > deadline:
+                tail = "".join((lines or [])[-20:])
+                raise AssertionError(f"{topic}: {type(exc).__name__} ({exc}) after {attempts} attempts; the "
+                                     f"command's exit code: {proc.poll()}; its stderr ends:\n{tail}") from exc
+            time.sleep(0.5)
 
 
 def test_run_serves_decoded_signals_live(tmp_path):
-    proc, url, _lines = _start(["run", "-i", "virtual", "-c", f"fox-{os.getpid()}", "--with-emulator",
-                                "--scenario", str(REPO / "scenarios" / "reversal_run1.toml"), "--duration", "20",
-                                "--no-realtime", "--foxglove", "127.0.0.1:0", "--log", str(tmp_path / "live.mcap")])
+    # long enough for a slow client on a loaded machine to subscribe twice (a busy fresh clone: the 20 s
+    # this ran for ended while the first subscriber, dropped by the server, reconnected); the SIGINT below
+    # ends it as soon as both have their messages
+    proc, url, lines = _start(["run", "-i", "virtual", "-c", f"fox-{os.getpid()}", "--with-emulator",
+                               "--scenario", str(REPO / "scenarios" / "reversal_run1.toml"), "--duration", "120",
+                               "--no-realtime", "--foxglove", "127.0.0.1:0", "--log", str(tmp_path / "live.mcap")])
     try:
-        engine = _subscribe_reconnecting(proc, url, "/signals/EEC1")                        # sent by the gateway
-        solenoids = _subscribe_reconnecting(proc, url, "/signals/TRANS_SOLENOID_STATE")     # received from the ECM
+        engine = _subscribe_reconnecting(proc, url, "/signals/EEC1", lines=lines)             # sent by the gateway
+        solenoids = _subscribe_reconnecting(proc, url, "/signals/TRANS_SOLENOID_STATE", lines=lines)  # from the ECM
     finally:
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=60)
@@ -115,9 +124,9 @@ def test_run_serves_decoded_signals_live(tmp_path):
 def test_demo_serves_live_across_its_scenarios(tmp_path):
     # at the loop's real-time pace: a --no-realtime demo can finish (and close the server) before a
     # client on a busy machine has subscribed
-    proc, url, _lines = _start(["demo", "--only", "shift_reversal", "--foxglove", "127.0.0.1:0"])
+    proc, url, lines = _start(["demo", "--only", "shift_reversal", "--foxglove", "127.0.0.1:0"])
     try:
-        got = _subscribe_reconnecting(proc, url, "/model/state", n=2)
+        got = _subscribe_reconnecting(proc, url, "/model/state", n=2, lines=lines)
     finally:
         proc.kill()
         proc.wait(30)
