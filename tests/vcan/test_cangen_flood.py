@@ -18,7 +18,8 @@ reports 1F, while the gateway runs:
    (both exit 130).
 
 The expected counters are computed from candump's capture, independently of the gateway's code
-(the checksum is written out again from dbc/README.md in conftest.py).
+(the checksum is written out again from dbc/README.md in conftest.py), less what the kernel dropped at
+the gateway's socket when a starved guest stalled its loop (``rx.socket_drops``, which it reports).
 """
 from __future__ import annotations
 
@@ -248,13 +249,21 @@ def test_frames_under_the_solenoid_id_rejected(flood, tools):
     T.report("flood: solenoid-id frames by independent check (wrong DLC, bad checksum, checksum ok)",
              [len(short), len(bad_sum), len(sum_ok)])
     T.report("flood: gateway rejections of TRANS_SOLENOID_STATE", rej)
-    # exact: these two checks come first and need no state
-    assert rej.get("wrong_dlc", 0) == len(short)
-    assert rej.get("bad_checksum", 0) == len(bad_sum)
+    # frames the kernel dropped at the gateway's socket (its receive buffer full while a starved guest
+    # stalled the loop) never reach the checks; the gateway reports how many (any identifier)
+    sock = {k: s["rx"].get(k) for k in ("socket_drops", "socket_rcvbuf", "drain_budget_ended", "drained_at_stop")}
+    T.report("flood: gateway socket", sock)
+    drops = sock["socket_drops"] or 0
+    # these two checks come first and need no state: exact, but for the frames dropped at the socket
+    # (a busy fresh clone: 163 short frames on the bus, 52 wrong_dlc, the loop 1280 of 3188 cycles late)
+    wrong_dlc, bad_checksum = rej.get("wrong_dlc", 0), rej.get("bad_checksum", 0)
+    assert wrong_dlc <= len(short) and bad_checksum <= len(bad_sum)
+    missing = len(short) - wrong_dlc + len(bad_sum) - bad_checksum
+    assert missing <= drops, (missing, sock)
     # a random frame with a good checksum is judged on its counter and ranges; it can also make the
     # emulator's next frame look like a skip (each costs at most two rejections)
     total = sum(rej.values())
-    assert len(short) + len(bad_sum) <= total <= len(short) + len(bad_sum) + 2 * len(sum_ok) + 4
+    assert len(short) + len(bad_sum) - missing <= total <= len(short) + len(bad_sum) + 2 * len(sum_ok) + 4
     # the sequence checker's reasons for a good-checksum frame (gateway/sequence.py: a counter behind the
     # trusted one, a frame sooner than the producer's grid allows, a second sequence on the id)
     assert set(rej) <= {"wrong_dlc", "bad_checksum", "counter_skip", "counter_repeat", "out_of_range",
