@@ -276,6 +276,16 @@ def grid_period(frames: list[Frame], expect_ms: float) -> dict:
             "grid_period_ms": round((ts[-1] - ts[0]) * 1000.0 / sum(slots), 3) if d else None}
 
 
+#: the gateway summary's figures of its receive socket (``rx``): what the kernel dropped, the buffer, and
+#: what the drains left, discarded at start or read after the loop
+SOCKET_FIGURES = ("socket_drops", "socket_rcvbuf", "drained_at_stop", "drain_budget_ended", "stale_discarded_at_start")
+
+
+def socket_figures(summary: dict) -> dict:
+    """:data:`SOCKET_FIGURES` from a gateway's JSON summary (None where it has none)."""
+    return {k: summary["rx"].get(k) for k in SOCKET_FIGURES}
+
+
 def sender_period_ms(dbc_ms: float, loop_hz: float | None) -> float:
     """The period a message actually has when its sender runs a loop at ``loop_hz``: its DBC cycle
     time, or the loop period if that is longer (a 10 ms message from a 50 Hz loop goes every 20 ms)."""

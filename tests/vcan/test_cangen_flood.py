@@ -251,7 +251,7 @@ def test_frames_under_the_solenoid_id_rejected(flood, tools):
     T.report("flood: gateway rejections of TRANS_SOLENOID_STATE", rej)
     # frames the kernel dropped at the gateway's socket (its receive buffer full while a starved guest
     # stalled the loop) never reach the checks; the gateway reports how many (any identifier)
-    sock = {k: s["rx"].get(k) for k in ("socket_drops", "socket_rcvbuf", "drain_budget_ended", "drained_at_stop")}
+    sock = T.socket_figures(s)
     T.report("flood: gateway socket", sock)
     drops = sock["socket_drops"] or 0
     # these two checks come first and need no state: exact, but for the frames dropped at the socket

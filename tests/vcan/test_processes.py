@@ -126,9 +126,7 @@ def session(tmp_path_factory, vcan_channel, tools, pace):
             T.report("processes: gateway watchdog", sess.summary["watchdog"])
             T.report("processes: gateway rate / cycles / missed / skipped", [rate] + [sess.summary[k] for k in (
                 "cycles", "missed_cycles", "skipped_deadlines")])
-            T.report("processes: gateway socket", {k: sess.summary["rx"].get(k) for k in (
-                "socket_drops", "socket_rcvbuf", "drained_at_stop", "drain_budget_ended",
-                "stale_discarded_at_start")})
+            T.report("processes: gateway socket", T.socket_figures(sess.summary))
         if sess.emu:
             T.report("processes: emulator timing", {"scheduling": emu.scheduling, **sess.emu["timing"]})
         T.report("processes: emulator up after (s)", round(emulator_start_s, 1))
