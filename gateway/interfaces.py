@@ -135,6 +135,12 @@ class Waiter(Protocol):
     def wait(self, deadline_ns: int) -> object: ...
 
 
+class SendCounts(Protocol):
+    """What the status message reads of a sender (:class:`gateway.bus.SafeSender`): its failed sends."""
+
+    failed: int
+
+
 class NullRecorder:
     """A :class:`RecordSink` that records nothing (the loop's sink when no recorder is given).
 

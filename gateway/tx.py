@@ -30,7 +30,7 @@ from operator import attrgetter
 from typing import Any
 
 from gateway.bus import SafeSender, data_frame
-from gateway.interfaces import NullRecorder, OperatorState, RecordSink
+from gateway.interfaces import NullRecorder, OperatorState, RecordSink, SendCounts
 from gateway.mapping import TxSpec
 from gateway.rx import RxState
 from gateway.telemetry import Telemetry
@@ -53,7 +53,7 @@ def model_fill(spec: TxSpec) -> Fill:
     """Model outputs -> the message's signals (``spec.slots``)."""
     slots = spec.slots
 
-    def fill(vals: list, out: list, now: int) -> None:
+    def fill(vals: list, out: Any, now: int) -> None:
         for vi, oi, scale, offset, use_abs, lo, hi in slots:
             v = out[oi]
             if use_abs and v < 0:
@@ -81,11 +81,11 @@ def operator_fill(spec: TxSpec, op: OperatorState, direction_values: Mapping[str
     get: Callable[[OperatorState], tuple] = (attrgetter(*keys) if len(keys) > 1
                                              else (lambda o: (getattr(o, keys[0]),)) if keys else (lambda o: ()))
 
-    def fill(vals: list, out: list, now: int) -> None:
+    def fill(vals: list, out: Any, now: int) -> None:
         v: float
         if direction is not None:
             vi, lo, hi = direction
-            v = dv.get(op.direction, dv["N"])
+            v = float(dv.get(op.direction, dv["N"]))
             vals[vi] = lo if v < lo else hi if v > hi else v
         for (vi, lo, hi), v in zip(slots, get(op)):
             if v < lo:
@@ -104,7 +104,7 @@ class StatusFill:
     ``J1939Status`` (``j1939_flags``, from the gateway's J1939 node): bit 0 a node it plays cannot
     claim an address, bit 1 a node moved to another address."""
 
-    def __init__(self, telemetry: Telemetry, watchdog: EcmWatchdog, sender: SafeSender,
+    def __init__(self, telemetry: Telemetry, watchdog: EcmWatchdog, sender: SendCounts,
                  rx: Iterable[RxState], *, j1939_flags: Callable[[], int] | None = None):
         self.tel = telemetry
         self.j1939_flags = j1939_flags
@@ -123,7 +123,7 @@ class StatusFill:
         # looked up once here, read with each status frame
         sink = self.tel.sink
 
-        def fill(vals: list, out: list, now: int) -> None:
+        def fill(vals: list, out: Any, now: int) -> None:
             tel = self.tel
             snap = self.snapshot
             rejected = sum(sum(r.rejected.values()) for r in self.rx)

@@ -1,10 +1,17 @@
 """The ECM watchdog state machine (gateway.watchdog), driven with explicit times."""
 from __future__ import annotations
 
+import types
+
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gateway.watchdog import HOLD, RELEASE, RUNNING, STARTING, EcmWatchdog
+
+#: the watchdog's fields: its slots' descriptors (member descriptors interpreted, getset descriptors when
+#: gateway.native serves the compiled class, which has no __slots__ attribute)
+_FIELDS = sorted(k for k, v in vars(EcmWatchdog).items()
+                 if isinstance(v, (types.MemberDescriptorType, types.GetSetDescriptorType)) and not k.startswith("__"))
 
 MS = 1_000_000
 
@@ -112,5 +119,4 @@ def test_update_changes_nothing_until_quiet_until(steps):
         every.update(t)
         if t > skipping.quiet_until_ns:
             skipping.update(t)
-        assert {k: getattr(every, k) for k in EcmWatchdog.__slots__} == \
-               {k: getattr(skipping, k) for k in EcmWatchdog.__slots__}
+        assert {k: getattr(every, k) for k in _FIELDS} == {k: getattr(skipping, k) for k in _FIELDS}

@@ -55,7 +55,7 @@ def add_shift_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--current-ramp-ms", type=float, default=0.0, help="ramp the on-coming current over this time")
     g.add_argument("--overspeed-rpm", type=float, default=2250.0, help="no downshift above this turbine speed")
     g.add_argument("--reversal-max-gear", type=int, default=2, help="speed gear for a directional shift")
-    g.add_argument("--sensor-lost-ms", type=sensor_lost_ms, default=DiagConfig.lost_timeout_s * 1000, metavar="MS",
+    g.add_argument("--sensor-lost-ms", type=sensor_lost_ms, default=DiagConfig().lost_timeout_s * 1000, metavar="MS",
                    help="a speed input with no frame this long is lost (engine speed: limp to neutral), "
                         "10-60000 ms (default 250)")
 

@@ -370,8 +370,10 @@ class EcmEmulator:
         """Own loop (own process): poll on an absolute grid until ``duration_s`` or :meth:`stop`
         (:func:`gateway.ecm.runner.run_loop`; the summary then has ``timing``)."""
         if threading.current_thread() is threading.main_thread():
+            def _on_signal(signum: int, frame: object) -> None:     # (a def: mypyc mistypes a *args lambda)
+                self.stop()
             for sig in (signal.SIGINT, signal.SIGTERM):
-                signal.signal(sig, lambda *_: self.stop())
+                signal.signal(sig, _on_signal)
         timing = EmulatorTiming(poll_hz, strategy, spin_ns / 1000)
         # its own process: the run starts once its address claim has settled (J1939-81: 250 ms)
         return run_loop(self, duration_s, timing, clock=self.clock, should_stop=lambda: self._stop,
