@@ -91,6 +91,9 @@ class GatewayConfig:
     j1939: bool = True                     # play J1939 nodes (gateway/data/j1939.toml): claims, requests, TP, DM1
     j1939_config: Any = None               # a gateway.j1939.config.J1939Config (None: the shipped data file)
     j1939_claim_wait_ms: float = 250.0     # J1939-81: no traffic from a claimed address before this
+    #: the log-time base (ns to add to the loop's clock): None measures it against the sink's clock at start;
+    #: a simulated clock gives its own (every log time is then as deterministic as the clock)
+    wall_offset_ns: int | None = None
 
 
 class Gateway:
@@ -207,8 +210,11 @@ class Gateway:
         self._k = 0
         self.wd.reset(t0)
         rec = self.recorder
-        # share the sink's log-time base (epoch anchored to CLOCK_MONOTONIC)
-        self._wall_offset_ns = off = rt.clock_offset_ns(rec.now_ns)
+        # share the sink's log-time base (epoch anchored to CLOCK_MONOTONIC), unless the clock brings its own
+        off = self.config.wall_offset_ns
+        if off is None:
+            off = rt.clock_offset_ns(rec.now_ns)
+        self._wall_offset_ns = off
         tel = self.telemetry
         tel.t0, tel.wall_offset_ns = t0, off
         inputs = self.model.inputs

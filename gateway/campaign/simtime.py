@@ -81,7 +81,8 @@ class SimBench:
         self.t = t0_ns
         clock = self._clock
         self.gw = Gateway(self.gw_bus, model, mapping, operator=operator, recorder=self.sink, clock=clock,
-                          config=GatewayConfig(rate_hz=self.rate_hz, realtime=False, channel_name="sim"))
+                          config=GatewayConfig(rate_hz=self.rate_hz, realtime=False, channel_name="sim",
+                                               wall_offset_ns=wall_offset_ns))
         self.gw.tx.faults = faults
         bind_j1939_requests(operator, self.gw)
         self.emu = EcmEmulator(self.emu_bus, mapping, shift_config, FaultPlan(list(ecm_faults)), clock=clock,
@@ -104,14 +105,7 @@ class SimBench:
         return self.t
 
     def _start(self, t0_ns: int) -> int:
-        gw = self.gw
-        t0 = gw.start(t0_ns)
-        # pin the log-time base (Gateway.start measures it against the real clock)
-        off = self.wall_offset_ns
-        gw._wall_offset_ns = off
-        gw.telemetry.wall_offset_ns = off
-        gw.rx.wall_offset_ns = off
-        gw.tx.wall_offset_ns = off
+        t0 = self.gw.start(t0_ns)         # its log-time base is the simulated clock's (GatewayConfig.wall_offset_ns)
         self.emu.start(t0)
         if self.req is not None:
             self.req.start(t0)
