@@ -19,7 +19,10 @@ $(STAMP): $(SOURCES)
 	@echo "loaderhil: $(VENV) is ready"
 	@touch $@
 
+# The gateway's hot path compiled by mypyc from its own sources (gateway/native.py); a no-op when the build
+# in place was made from the sources as they are (a changed module is rebuilt, ~40 s)
 venv: $(STAMP)
+	@$(PY) -m gateway.nativebuild --quiet
 
 demo: venv
 	$(VENV)/bin/loaderhil demo
@@ -59,6 +62,7 @@ clean:
 	rm -rf build *.egg-info .pytest_cache out
 	find . -name __pycache__ -type d -prune -exec rm -rf {} +
 	find powertrain gateway -name '*.so' -delete
+	rm -rf gateway/_native
 
 distclean: clean
 	rm -rf $(VENV)
