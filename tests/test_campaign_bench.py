@@ -17,3 +17,20 @@ def test_bench_campaign_reports_ratios(capsys):
     assert 0 < out["full_cycle_fraction"] < 1 and out["frames_per_simulated_s"] > 100
     assert out["goal_rtf_cpu"] == 100.0
     assert out["ok"] == (not out["failed_goals"]) and all(">=" in g for g in out["failed_goals"])
+
+
+def test_bench_campaign_says_which_build_ran_and_compares_with_the_interpreted_peer(capsys):
+    """``native`` names the build (gateway.native); ``--interpreted-peer`` runs the same bench with the hot path
+    interpreted in a child and reports its figures and the ratio (a ratio, not a duration: nothing is asserted
+    about its size)."""
+    from gateway import native
+
+    rc = main(["bench", "campaign", "--json", "-k", "1F->2F full", "--interpreted-peer"])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == (0 if out["ok"] else 1)
+    assert out["native"] == native.status().as_dict()
+    assert out["interpreted_native"] == {"active": False, "reason": "off (LOADERHIL_NATIVE=0)", "modules": 0}
+    assert out["interpreted_rtf_cpu"] > 0 and out["interpreted_cost_vs_bare_model"] > 1
+    per_s = out["cpu_s"] / out["simulated_s"]
+    assert out["speedup_vs_interpreted"] > 0 and abs(out["speedup_vs_interpreted"] * per_s * out["interpreted_rtf_cpu"]
+                                                     - 1) < 0.05

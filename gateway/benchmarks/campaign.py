@@ -1,6 +1,6 @@
 """Campaigns in simulated time: the real-time factor of a campaign, against the bare model in the same run.
 
-    loaderhil bench campaign [--json] [--campaign shift_quality] [-k TEXT] [--end-to-end]
+    loaderhil bench campaign [--json] [--campaign shift_quality] [-k TEXT] [--end-to-end] [--interpreted-peer]
 
 (a) every case of the campaign (default: the shipped ``shift_quality``) the way ``loaderhil test``
 runs it in simulated time, without pytest: :meth:`gateway.campaign.runner.SimTarget.run_case` (the
@@ -16,7 +16,10 @@ for the run, whatever else the machine runs; the issue 11 goal is 100); ``rtf_wa
 wall-clock second (lower on a loaded machine); ``cost_vs_bare_model`` = CPU(a) / CPU(b), the bench's
 cost in bare model steps, the figure that carries over between machines and loads.  ``--end-to-end``
 also runs ``loaderhil test CAMPAIGN`` (all its cases) in a child process (pytest, imports, start-up)
-and reports its CPU time (user + sys) and wall time.
+and reports its CPU time (user + sys) and wall time.  ``native`` says whether the gateway's hot path ran
+compiled (:mod:`gateway.native`) and why not if not; ``--interpreted-peer`` then also runs this bench in a
+child with ``LOADERHIL_NATIVE=0`` (the same sources interpreted), right after, and reports the child's
+figures and ``speedup_vs_interpreted`` (its CPU per simulated second / this run's).
 """
 from __future__ import annotations
 
@@ -35,11 +38,14 @@ def add_arguments(parser) -> None:
     parser.add_argument("-k", dest="keyword", default=None, metavar="TEXT", help="only cases whose name contains TEXT")
     parser.add_argument("--end-to-end", action="store_true",
                         help="also time `loaderhil test CAMPAIGN` (pytest, start-up) in a child process")
+    parser.add_argument("--interpreted-peer", action="store_true",
+                        help="also run this bench with the hot path interpreted (LOADERHIL_NATIVE=0) in a child")
 
 
 def run(args) -> dict[str, Any]:
     import numpy as np  # noqa: PLC0415 - keeps `loaderhil bench` start-up light
 
+    from gateway import native  # noqa: PLC0415
     from gateway.campaign import resolve_campaign  # noqa: PLC0415
     from gateway.campaign.baseline import compare, load_baseline  # noqa: PLC0415
     from gateway.campaign.expect import judge  # noqa: PLC0415
@@ -95,13 +101,37 @@ def run(args) -> dict[str, Any]:
         "us_per_step": round(cpu_a / max(1, steps) * 1e6, 2),
         "full_cycle_fraction": round(full / max(1, steps), 3), "peer_polls_per_step": round(polls / max(1, steps), 3),
         "frames_per_simulated_s": round(frames / sim_s, 1) if sim_s else 0.0,
-        "failed_cases": failed, "goal_rtf_cpu": GOAL_RTF,
+        "failed_cases": failed, "goal_rtf_cpu": GOAL_RTF, "native": native.status().as_dict(),
     }
     if args.end_to_end:                       # the whole campaign (pytest's -k is another syntax)
         out.update(_end_to_end(str(path), sum(c.duration_s for c in camp.cases)))
+    if args.interpreted_peer:
+        out.update(_interpreted_peer(str(path), args.keyword, out))
     out["failed_goals"] = ([] if out["rtf_cpu"] >= GOAL_RTF else [f"rtf_cpu {out['rtf_cpu']}x >= {GOAL_RTF:g}x"]) + \
         ([f"every case passes ({len(failed)} failed: {', '.join(failed[:3])})"] if failed else [])
     out["ok"] = not out["failed_goals"]
+    return out
+
+
+def _interpreted_peer(path: str, keyword: str | None, mine: dict[str, Any]) -> dict[str, Any]:
+    """This bench again in a child, its hot path interpreted; its figures and the ratio to ours."""
+    import json  # noqa: PLC0415
+    import os  # noqa: PLC0415
+
+    argv = [sys.executable, "-m", "gateway.cli", "bench", "campaign", "--json", "--campaign", path,
+            *(["-k", keyword] if keyword else [])]
+    proc = subprocess.run(argv, capture_output=True, text=True, env={**os.environ, "LOADERHIL_NATIVE": "0"})
+    try:
+        peer = json.loads(proc.stdout)
+    except ValueError:
+        tail = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        return {"interpreted_error": f"exit {proc.returncode}: {tail}"}
+    out: dict[str, Any] = {f"interpreted_{k}": peer[k] for k in ("rtf_cpu", "cost_vs_bare_model", "bare_model_rtf_cpu",
+                                                                  "us_per_step")}
+    out["interpreted_native"] = peer.get("native")
+    if peer.get("cpu_s") and mine.get("cpu_s") and peer.get("simulated_s"):
+        per_s_peer = peer["cpu_s"] / peer["simulated_s"]
+        out["speedup_vs_interpreted"] = round(per_s_peer / (mine["cpu_s"] / mine["simulated_s"]), 2)
     return out
 
 
