@@ -81,6 +81,20 @@ def test_runs_are_deterministic(mapping):
     _, s1 = _run(mapping, "event", **CASES["faults and requests"])
     _, s2 = _run(mapping, "event", **CASES["faults and requests"])
     assert s1.frames == s2.frames
+    assert s1.events == s2.events
+
+
+def test_everything_logged_at_start_is_on_the_simulated_clock(mapping):
+    """The start event and the J1939 claims are logged inside Gateway.start: on the simulated clock's own log-time
+    base (GatewayConfig.wall_offset_ns), not an offset measured against the real clock (which put the start event
+    93 million seconds into a case, by a different number of ns in every process)."""
+    from gateway.campaign.simtime import SIM_T0_NS  # noqa: PLC0415
+
+    _, sink = _run(mapping, "event")
+    start = [e for e in sink.events if e[1] == "start"]
+    assert [e[0] for e in start] == [SIM_T0_NS + SIM_WALL_OFFSET_NS]
+    j1939 = [e[0] - (SIM_T0_NS + SIM_WALL_OFFSET_NS) for e in sink.events if e[1].startswith("j1939")]
+    assert j1939 and all(0 <= dt <= 6 * 10**9 for dt in j1939), j1939     # within the 6 s run
 
 
 def test_stock_virtual_bus_gives_the_same_frames(mapping):
