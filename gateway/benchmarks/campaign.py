@@ -23,6 +23,8 @@ figures and ``speedup_vs_interpreted`` (its CPU per simulated second / this run'
 """
 from __future__ import annotations
 
+import json
+import os
 import resource
 import subprocess
 import sys
@@ -115,9 +117,6 @@ def run(args) -> dict[str, Any]:
 
 def _interpreted_peer(path: str, keyword: str | None, mine: dict[str, Any]) -> dict[str, Any]:
     """This bench again in a child, its hot path interpreted; its figures and the ratio to ours."""
-    import json  # noqa: PLC0415
-    import os  # noqa: PLC0415
-
     argv = [sys.executable, "-m", "gateway.cli", "bench", "campaign", "--json", "--campaign", path,
             *(["-k", keyword] if keyword else [])]
     proc = subprocess.run(argv, capture_output=True, text=True, env={**os.environ, "LOADERHIL_NATIVE": "0"})
