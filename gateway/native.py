@@ -9,7 +9,7 @@ sources it was compiled from.  ``import gateway`` (this module's :func:`install`
 
 * ``LOADERHIL_NATIVE`` is not ``0`` (``off``, ``false``, ``no``: the interpreted source, e.g. for a
   profiler that reads Python frames, or as the oracle the compiled build is tested against);
-* the manifest's digest equals the digest of the sources now (an edit after the build, a checkout of
+* the manifest's SHA-256 of every source equals the source's now (an edit after the build, a checkout of
   another revision: the whole group is left out, never half of it, since its modules call each other
   natively), and it was built for this interpreter (``sys.implementation.cache_tag`` and the extension
   suffix).
@@ -63,18 +63,8 @@ def module_path(name: str, root: Path = ROOT) -> Path:
     return root.joinpath(*name.split(".")).with_suffix(".py")
 
 
-def source_digest(root: Path = ROOT, modules: tuple[str, ...] = MODULES) -> str:
-    """SHA-256 over the modules' names and sources, in order."""
-    h = hashlib.sha256()
-    for name in modules:
-        h.update(name.encode() + b"\0")
-        h.update(module_path(name, root).read_bytes())
-        h.update(b"\0")
-    return h.hexdigest()
-
-
 def source_digests(root: Path = ROOT, modules: tuple[str, ...] = MODULES) -> dict[str, str]:
-    """SHA-256 of each module's source (the manifest keeps them to name what changed)."""
+    """SHA-256 of each module's source: the manifest keeps them, a build is current when all are equal."""
     return {name: hashlib.sha256(module_path(name, root).read_bytes()).hexdigest() for name in modules}
 
 
@@ -100,7 +90,7 @@ def probe(root: Path = ROOT, build_dir: Path = BUILD_DIR, env: str | None = None
     try:
         man = json.loads(man_path.read_text())
         modules = tuple(man["modules"])
-        digest = man["digest"]
+        built_from = dict(man["sources"])
         files = {name: build_dir / rel for name, rel in man["files"].items()}
     except FileNotFoundError:
         return NativeStatus(False, "not built (make venv compiles it: python -m gateway.nativebuild)", {})
@@ -112,13 +102,13 @@ def probe(root: Path = ROOT, build_dir: Path = BUILD_DIR, env: str | None = None
             man.get("ext_suffix") != importlib.machinery.EXTENSION_SUFFIXES[0]:
         return NativeStatus(False, f"built for another Python ({man.get('cache_tag')}); rebuild", {})
     try:
-        if source_digest(root, modules) != digest:
-            now = source_digests(root, modules)
-            changed = [n for n in modules if now.get(n) != man.get("sources", {}).get(n)]
-            what = ", ".join(str(module_path(n, Path())) for n in changed[:3]) or "the sources"
-            return NativeStatus(False, f"stale: {what} changed since the build (rebuild: make venv)", {})
+        now = source_digests(root, modules)
     except OSError as exc:
         return NativeStatus(False, f"cannot read the sources: {exc}", {})
+    changed = [n for n in modules if now[n] != built_from.get(n)]
+    if changed:
+        what = ", ".join(str(module_path(n, Path())) for n in changed[:3])
+        return NativeStatus(False, f"stale: {what} changed since the build (rebuild: make venv)", {})
     missing = [str(p) for p in files.values() if not p.is_file()]
     if missing or set(files) != set(MODULES) | {f"{GROUP}__mypyc"}:
         return NativeStatus(False, f"incomplete build ({', '.join(missing[:2]) or 'module list'}); rebuild", {})

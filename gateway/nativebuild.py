@@ -3,7 +3,7 @@
     python -m gateway.nativebuild [--force] [--quiet]
 
 ``make venv`` runs it after the editable install; it does nothing when the build in place was made from
-the sources as they are now (the manifest's digest, :func:`gateway.native.probe`).  mypyc type-checks the
+the sources as they are now (the manifest's SHA-256 per source, :func:`gateway.native.probe`).  mypyc type-checks the
 modules (mypy), generates C and builds one extension group with setuptools' ``build_ext`` in a
 temporary directory (nothing is written next to the sources: pyproject.toml is not read, so the venv's
 setuptools need not understand its metadata); the group is then moved into place in one rename, with a
@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from gateway.native import BUILD_DIR, GROUP, MANIFEST, MODULES, ROOT, module_path, probe, source_digest, source_digests
+from gateway.native import BUILD_DIR, GROUP, MANIFEST, MODULES, ROOT, module_path, probe, source_digests
 
 
 class NativeBuildError(Exception):
@@ -37,7 +37,6 @@ def build(root: Path = ROOT, build_dir: Path = BUILD_DIR, *, verbose: bool = Fal
     except ImportError as exc:
         raise NativeBuildError(f"mypyc or setuptools is not installed ({exc}); pip install mypy setuptools") from exc
     t0 = time.perf_counter()
-    digest = source_digest(root)
     sources = source_digests(root)
     rel = [str(module_path(m, Path())) for m in MODULES]
     build_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -71,7 +70,7 @@ def build(root: Path = ROOT, build_dir: Path = BUILD_DIR, *, verbose: bool = Fal
             shutil.copy2(src, dst)
             files[name] = str(dst.relative_to(stage))
         import mypy.version  # noqa: PLC0415
-        man = {"modules": list(MODULES), "digest": digest, "sources": sources, "files": files,
+        man = {"modules": list(MODULES), "sources": sources, "files": files,
                "cache_tag": sys.implementation.cache_tag, "ext_suffix": suffix,
                "mypy": mypy.version.__version__, "built_s": round(time.perf_counter() - t0, 1)}
         (stage / MANIFEST).write_text(json.dumps(man, indent=1) + "\n")

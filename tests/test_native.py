@@ -112,7 +112,8 @@ def test_what_the_manifest_does_not_vouch_for_is_refused(built, tmp_path):
     assert probe(build_dir=d).reason.startswith("unreadable manifest")
     for key, value, says in (("cache_tag", "cpython-39", "built for another Python"),
                              ("modules", ["gateway.bus"], "built for another module list"),
-                             ("digest", "0" * 64, "stale: the sources changed")):
+                             ("sources", {**man["sources"], "gateway.rx": "0" * 64},
+                              "stale: gateway/rx.py changed since the build")):
         (d / MANIFEST).write_text(json.dumps({**man, key: value}))
         st = probe(build_dir=d)
         assert not st.active and st.reason.startswith(says), (key, st.reason)
